@@ -9,7 +9,7 @@ import pytest
 from common import learning, plant
 from common.controllers import aflc, fuzzy
 from common.controllers.base import Measurement
-from common.messages import MasterState
+from common.messages import MasterState, prior_master
 from common.params import AFLCParams, FuzzyParams, PlantParams, RobustAdaptParams, SimParams, env_preset
 from common.simulator import Setup, simulate
 from teleop import adapt, cli
@@ -56,8 +56,7 @@ def test_adaptive_block_converges_to_a_known_model_error_at_the_rate_its_law_pre
     negligible at these rates), s = q' + Lambda q: a linear pair whose solution F^ must follow."""
     fp = FuzzyParams(update_period_s=0.1)  # r = 1 / (Gamma h) = 0.1 1/s
     f_hat, target = _slave_holding(fp, 0.05, 12.0)
-    z = np.zeros(1)
-    xi = fuzzy.basis(fp, *aflc.premises(AFLCParams(), aflc.errors(2.0, z, z, z, z, z), _rest(), master=False))
+    _, xi, _ = aflc.terms(2.0, fp, False, fuzzy.initial_theta(fp, 1, 3), _rest(), prior_master(1), master=False)
     kappa = fuzzy.adaptation_rate(fp) * float((xi**2).sum())
     k_d, c, lam = 2.0, 0.15, 2.0
     a = np.array([[-k_d * lam, 1.0], [-kappa * lam * c, -kappa]]) / (k_d + c)
@@ -137,9 +136,7 @@ def test_flat_projection_makes_a_block_blind_to_the_arms_own_acceleration():
     fp = FuzzyParams(flat_in_acceleration=True)
     rng = np.random.default_rng(0)
     theta = fuzzy.adapt(fp, rng.normal(size=(1, 3, 25)), rng.random((1, 3, 25)), np.ones(1), DT, ((1, 1),))
-    outs = {
-        float(fuzzy.output(theta[:, 1:2], fuzzy.basis(fp, np.array([[0.3]]), np.array([[a]])))[0]) for a in (-2, 0, 0.4)
-    }
+    outs = {float(fuzzy.evaluate(fp, theta[:, 1:2], np.array([[[0.3]], [[a]]]))[1][0]) for a in (-2, 0, 0.4)}
     assert max(outs) - min(outs) < 1e-12
 
 

@@ -62,7 +62,7 @@ def test_block_output_moves_toward_minus_s_xi_at_the_documented_rate():
     s, dt, n = np.array([0.5]), 0.001, 2000
     for _ in range(n):
         theta = fuzzy.adapt(fp, theta, xi, s, dt)
-    moved = float(fuzzy.output(theta, xi)[0])
+    moved = float(fuzzy.evaluate(fp, theta, np.array([[[0.3]], [[-0.2]]]))[1][0])
     predicted = -0.5 * float((xi**2).sum()) * n * dt / (fp.gamma * fp.update_period_s)
     assert math.isclose(moved, predicted, rel_tol=1e-9)
     assert fuzzy.adaptation_rate(fp) == 1.0 / (100.0 * 0.1)

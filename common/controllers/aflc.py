@@ -25,11 +25,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from common.controllers import fuzzy
 from common.controllers.base import Actuation, Measurement
-from common.messages import MasterState, SlaveState
-from common.params import AFLCParams, Scalar, Vec
+from common.messages import MasterState, PowerMaster, SlaveState
+from common.params import AFLCParams, FuzzyParams, Scalar, Vec
 
 BLOCKS = {"appendix_c": (3, 5), "xs": (5, 8)}  # (slave, master) blocks per premise reading
 # (block, premise) whose signal is an acceleration, the arm's own q'' or q_r'' = q_d'' - Lambda e'
@@ -38,6 +39,9 @@ ACCELERATION_PREMISES = {
     "appendix_c": (((1, 1), (2, 1)), ((1, 1), (2, 1), (4, 1))),
     "xs": (((0, 0), (4, 0)), ((0, 0), (4, 0), (5, 0))),
 }
+
+
+Kinematic = MasterState | SlaveState | PowerMaster  # a far side's q, q', q''
 
 
 @dataclass(frozen=True)
@@ -56,23 +60,116 @@ class Errors:
     ddq_r: Vec
 
 
-def errors(lam: float, q: Scalar, dq: Scalar, q_d: Scalar, dq_d: Scalar, ddq_d: Scalar) -> Errors:
-    e, de = np.asarray(q - q_d), np.asarray(dq - dq_d)
-    return Errors(de + lam * e, np.asarray(dq_d - lam * e), np.asarray(ddq_d - lam * de))
+SCENARIO = "UniTuple(f8, 4)(f8, f8, f8, f8, f8, f8, f8, b1, b1, f8[:], f8, f8, i8[:], i8[:], f8[:, :], f8[:, :])"
 
 
-def model_torque(p: AFLCParams, er: Errors) -> Vec | float:
-    """D^ q_r'' + C^ q_r' + G^ (zero with the thesis's estimates, so skipped then)."""
-    if p.d_hat == 0.0 and p.c_hat == 0.0 and p.g_hat == 0.0:
-        return 0.0
-    return p.d_hat * er.ddq_r + p.c_hat * er.dq_r + p.g_hat
+@njit(SCENARIO, cache=True)
+def _scenario(lam, q, dq, ddq, q_d, dq_d, ddq_d, master, xs, centres, inv_sigma, scale, first, second, theta, xi):  # type: ignore[no-untyped-def]
+    """One scenario: the errors of eqs. 3.7-3.13, each block's premises as the module docstring lists
+    them, and the fuzzy output (`fuzzy.block`, xi written per block).  Returns (s, q_r', q_r'', F^)."""
+    e, de = q - q_d, dq - dq_d
+    s = de + lam * e
+    dq_r = dq_d - lam * e
+    ddq_r = ddq_d - lam * de
+    n = theta.shape[0]
+    x1, x2 = np.empty(n), np.empty(n)
+    if xs:
+        x1[0], x1[1], x1[2], x1[3], x1[4] = ddq_r, dq_r, q, dq, ddq
+        if master:
+            x1[5], x1[6], x1[7] = ddq, dq, q
+        x2[:] = s
+    else:
+        x1[0], x2[0], x1[1], x2[1], x1[2], x2[2] = q, dq, dq, ddq, dq_r, ddq_r
+        if master:
+            x1[3], x2[3], x1[4], x2[4] = q, dq, dq, ddq
+    f = 0.0
+    for k in range(n):
+        f += fuzzy.block(x1[k], x2[k], centres, inv_sigma, scale, first, second, theta[k], xi[k])
+    return s, dq_r, ddq_r, f
 
 
-def impedance_torque(p: AFLCParams, m: Measurement) -> Vec | float:
-    """M^ q'' + B^ q' + G^bar, the estimated desired impedance of eq. 4.12."""
-    if p.m_hat_bar == 0.0 and p.b_hat_bar == 0.0 and p.g_hat_bar == 0.0:
-        return 0.0
-    return p.m_hat_bar * m.ddq_rad_s2 + p.b_hat_bar * m.dq_rad_s + p.g_hat_bar
+@njit(
+    "void(f8, f8[:, :], f8[:, :], b1, b1, f8[:], f8, f8, i8[:], i8[:], f8[:, :, :], f8[:, :], f8[:, :, :], f8[:])",
+    cache=True,
+)
+def _terms(lam, own, far, master, xs, centres, inv_sigma, scale, first, second, theta, err, xi, f):  # type: ignore[no-untyped-def]
+    """`_scenario` over the batch: err = (s, q_r', q_r''), xi and f written.  own = (q, q', q''),
+    far = (q_d, q_d', q_d''), each (3, B)."""
+    for b in range(own.shape[1]):
+        err[0, b], err[1, b], err[2, b], f[b] = _scenario(
+            lam, own[0, b], own[1, b], own[2, b], far[0, b], far[1, b], far[2, b], master, xs,
+            centres, inv_sigma, scale, first, second, theta[b], xi[b],
+        )  # fmt: skip
+
+
+@njit(
+    "void(f8[:], f8[:, :], f8[:, :], b1, f8[:], f8, f8, i8[:], i8[:], f8[:, :, :], f8[:, :, :], f8[:], f8[:, :])",
+    cache=True,
+)
+def _slave_law(gains, own, far, xs, centres, inv_sigma, scale, first, second, theta, xi, step, out):  # type: ignore[no-untyped-def]
+    """Eq. 4.10 per scenario: out = (tau_sc, s, F^); then theta <- theta - step s xi in place (4.11;
+    step = dt r, 0 for none).  gains = (Lambda, K_Ds, D^, C^, G^); own = (q, q', q'', tau_e), far (3, B)."""
+    lam, k_d, d_hat, c_hat, g_hat = gains[0], gains[1], gains[2], gains[3], gains[4]
+    for b in range(own.shape[1]):
+        s, dq_r, ddq_r, f = _scenario(
+            lam, own[0, b], own[1, b], own[2, b], far[0, b], far[1, b], far[2, b], False, xs,
+            centres, inv_sigma, scale, first, second, theta[b], xi[b],
+        )  # fmt: skip
+        model = 0.0 if d_hat == 0.0 and c_hat == 0.0 and g_hat == 0.0 else d_hat * ddq_r + c_hat * dq_r + g_hat
+        out[0, b], out[1, b], out[2, b] = model - own[3, b] - k_d * s + f, s, f
+        fuzzy.descend(theta[b], xi[b], step[b] * s)
+
+
+@njit(
+    "void(f8[:], b1, b1, f8[:, :], f8[:, :], b1, f8[:], f8, f8, i8[:], i8[:], f8[:, :, :], f8[:, :, :], f8[:],"
+    " f8[:, :])",
+    cache=True,
+)
+def _master_law(  # type: ignore[no-untyped-def]
+    gains, precaution, scope_fuzzy, own, far, xs, centres, inv_sigma, scale, first, second, theta, xi, step, out
+):
+    """Eq. 4.12 per scenario with the precaution of 5.4: out = (tau_mc, damping, s, F^ as applied);
+    then theta <- theta - step s xi in place (4.13-4.14).  gains = (Lambda, K_Dm, D^, C^, G^, M^bar,
+    B^bar, G^bar); with `precaution` no contact zeroes the output (with `scope_fuzzy`, its fuzzy
+    part); own = (q, q', q''); far = (q_d, q_d', q_d'', tau_fb, contact)."""
+    lam, k_d, d_hat, c_hat, g_hat = gains[0], gains[1], gains[2], gains[3], gains[4]
+    m_bar, b_bar, g_bar = gains[5], gains[6], gains[7]
+    for b in range(own.shape[1]):
+        q, dq, ddq = own[0, b], own[1, b], own[2, b]
+        s, dq_r, ddq_r, f = _scenario(
+            lam, q, dq, ddq, far[0, b], far[1, b], far[2, b], True, xs,
+            centres, inv_sigma, scale, first, second, theta[b], xi[b],
+        )  # fmt: skip
+        model = 0.0 if d_hat == 0.0 and c_hat == 0.0 and g_hat == 0.0 else d_hat * ddq_r + c_hat * dq_r + g_hat
+        impedance = 0.0 if m_bar == 0.0 and b_bar == 0.0 and g_bar == 0.0 else m_bar * ddq + b_bar * dq + g_bar
+        base = model + far[3, b] - impedance - k_d * s
+        gate = not precaution or far[4, b] != 0.0
+        applied = f if gate else 0.0
+        if gate or scope_fuzzy:
+            out[0, b], out[1, b] = base + applied, k_d + b_bar
+        else:
+            out[0, b], out[1, b] = 0.0, 0.0
+        out[2, b], out[3, b] = s, applied
+        fuzzy.descend(theta[b], xi[b], step[b] * s)
+
+
+def _rows(signals: tuple[Scalar, ...], batch: int) -> Vec:
+    """(signals, batch) float rows, each signal one value per scenario or one for all."""
+    rows = np.array(signals, dtype=float).reshape(len(signals), -1)
+    return rows if rows.shape[1] == batch else np.repeat(rows, batch, axis=1)
+
+
+def terms(
+    lam: float, fp: FuzzyParams, xs: bool, theta: Vec, m: Measurement, rx: Kinematic, master: bool
+) -> tuple[Errors, Vec, Vec]:
+    """The errors against the delayed far side (eqs. 3.7-3.13), the basis xi (B, blocks, 25) and
+    the fuzzy output F^ (B,) at the premises of the module docstring ("xs" if `xs`)."""
+    batch = theta.shape[0]
+    own = _rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2), batch)
+    far = _rows((rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2), batch)
+    err, xi, f = np.empty((3, batch)), np.empty(theta.shape), np.empty(batch)
+    _terms(lam, own, far, master, xs, *fuzzy.sets_of(fp).args, np.asarray(theta, dtype=float), err, xi, f)
+    return Errors(err[0], err[1], err[2]), xi, f
 
 
 def theta_norm(st: AFLCState) -> Vec:
@@ -80,43 +177,36 @@ def theta_norm(st: AFLCState) -> Vec:
     return np.asarray(np.sqrt((st.theta**2).sum(axis=(1, 2))))
 
 
-def premises(p: AFLCParams, er: Errors, m: Measurement, master: bool) -> Vec:
-    """X(1), X(2) of every block, stacked: shape (2, B, blocks), as listed in the module docstring."""
-    q, dq, ddq = m.q_rad, m.dq_rad_s, m.ddq_rad_s2
-    if p.premises == "appendix_c":
-        return appendix_c_premises(er, m, master)
-    args = [er.ddq_r, er.dq_r, q, dq, ddq] + ([ddq, dq, q] if master else [])
-    x = np.array(args).T
-    return np.array((x, np.broadcast_to(er.s[:, None], x.shape)))
-
-
-def appendix_c_premises(er: Errors, m: Measurement, master: bool) -> Vec:
-    """Appendix C's blocks, each a signal and its derivative: (q, q'), (q', q''), (q_r', q_r''), and on the
-    master's F2^ (q, q'), (q', q'') again; stacked X(1), X(2) of shape (2, B, blocks)."""
-    q, dq, ddq = m.q_rad, m.dq_rad_s, m.ddq_rad_s2
-    x1 = (q, dq, er.dq_r) + ((q, dq) if master else ())
-    x2 = (dq, ddq, er.ddq_r) + ((dq, ddq) if master else ())
-    x = np.array(x1 + x2, dtype=float)  # (2 blocks, B)
-    return x.reshape(2, len(x1), -1).transpose(0, 2, 1)
-
-
 def slave_init(p: AFLCParams, batch: int) -> AFLCState:
     z = np.zeros(batch)
     return AFLCState(fuzzy.initial_theta(p.fuzzy, batch, BLOCKS[p.premises][0]), z, z)
+
+
+def _appendix_c_step(fp: FuzzyParams, batch: int, dt_s: float) -> Vec:
+    """dt r per scenario for appendix C's law inside the step kernels; 0 when the robust law (or none) adapts."""
+    rate = 0.0 if fuzzy.is_robust(fp) else fuzzy.adaptation_rate(fp)
+    return np.multiply(dt_s, rate, out=np.empty(batch))
+
+
+def _adapted(fp: FuzzyParams, before: Vec, after: Vec, xi: Vec, s: Vec, dt_s: float, flat: tuple) -> Vec:
+    """The centres after the step: the kernels' appendix-C update, or the robust update of the old ones."""
+    return fuzzy.robust_update(fp, before, xi, s, dt_s, flat) if fuzzy.is_robust(fp) else after
 
 
 def slave_step(
     p: AFLCParams, st: AFLCState, m: Measurement, rx: MasterState, dt_s: float
 ) -> tuple[AFLCState, Actuation, SlaveState]:
     """Eq. 4.10 with adaptive law 4.11; tau_e is measured and cancelled."""
-    er = errors(p.lam, m.q_rad, m.dq_rad_s, rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2)
-    xi = fuzzy.basis_of(p.fuzzy, premises(p, er, m, master=False))
-    f_hat = fuzzy.output(st.theta, xi)
-    tau = model_torque(p, er) - m.tau_nm - p.k_ds * er.s + f_hat
-    flat = ACCELERATION_PREMISES[p.premises][0]
-    nxt = AFLCState(fuzzy.adapt(p.fuzzy, st.theta, xi, er.s, dt_s, flat), er.s, f_hat)
+    batch = st.theta.shape[0]
+    gains = np.array((p.lam, p.k_ds, p.d_hat, p.c_hat, p.g_hat))
+    own = _rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm), batch)
+    far = _rows((rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2), batch)
+    theta, xi, out = np.array(st.theta, dtype=float), np.empty(st.theta.shape), np.empty((3, batch))
+    step = _appendix_c_step(p.fuzzy, batch, dt_s)
+    _slave_law(gains, own, far, p.premises == "xs", *fuzzy.sets_of(p.fuzzy).args, theta, xi, step, out)
+    theta = _adapted(p.fuzzy, st.theta, theta, xi, out[1], dt_s, ACCELERATION_PREMISES[p.premises][0])
     tx = SlaveState(m.seq, m.t_s, m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm, m.tau_nm, m.contact)
-    return nxt, Actuation(tau, p.k_ds), tx
+    return AFLCState(theta, out[1], out[2]), Actuation(out[0], p.k_ds), tx
 
 
 def master_init(p: AFLCParams, batch: int) -> AFLCState:
@@ -128,24 +218,19 @@ def master_step(
     p: AFLCParams, st: AFLCState, m: Measurement, rx: SlaveState, dt_s: float
 ) -> tuple[AFLCState, Actuation, MasterState]:
     """Eq. 4.12 with laws 4.13-4.14, and the precaution switch of 5.4."""
-    er = errors(p.lam, m.q_rad, m.dq_rad_s, rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2)
-    xi = fuzzy.basis_of(p.fuzzy, premises(p, er, m, master=True))
-    f_hat = fuzzy.output(st.theta, xi)
-    base = model_torque(p, er) + rx.tau_fb_nm - impedance_torque(p, m) - p.k_dm * er.s
-    nxt_theta = fuzzy.adapt(p.fuzzy, st.theta, xi, er.s, dt_s, ACCELERATION_PREMISES[p.premises][1])
+    batch = st.theta.shape[0]
+    gains = np.array((p.lam, p.k_dm, p.d_hat, p.c_hat, p.g_hat, p.m_hat_bar, p.b_hat_bar, p.g_hat_bar))
+    own = _rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2), batch)
+    far = _rows((rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2, rx.tau_fb_nm, rx.contact), batch)
+    theta, xi, out = np.array(st.theta, dtype=float), np.empty(st.theta.shape), np.empty((4, batch))
+    step = _appendix_c_step(p.fuzzy, batch, dt_s)
+    _master_law(
+        gains, p.precaution, p.precaution_scope == "fuzzy", own, far, p.premises == "xs",
+        *fuzzy.sets_of(p.fuzzy).args, theta, xi, step, out,
+    )  # fmt: skip
+    theta = _adapted(p.fuzzy, st.theta, theta, xi, out[2], dt_s, ACCELERATION_PREMISES[p.premises][1])
     tx = MasterState(m.seq, m.t_s, m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm, rx.tau_fb_nm)
-    if not p.precaution:
-        return AFLCState(nxt_theta, er.s, f_hat), Actuation(base + f_hat, p.k_dm + p.b_hat_bar), tx
-    gate = np.asarray(rx.contact, dtype=bool)
-    if p.precaution_scope == "output":
-        tau = np.where(gate, base + f_hat, 0.0)
-        damping = gate * (p.k_dm + p.b_hat_bar)
-        applied = np.where(gate, f_hat, 0.0)
-    else:
-        applied = np.where(gate, f_hat, 0.0)
-        tau = base + applied
-        damping = np.full_like(tau, p.k_dm + p.b_hat_bar)
-    return AFLCState(nxt_theta, er.s, applied), Actuation(tau, damping), tx
+    return AFLCState(theta, out[2], out[3]), Actuation(out[0], out[1]), tx
 
 
 def internals(st: AFLCState) -> dict[str, Vec]:

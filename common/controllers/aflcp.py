@@ -106,9 +106,7 @@ def slave_step(
     credit = p.slave_friction_credit_nms_per_rad * m.dq_rad_s**2
     port = passivity.observe(st.port, (m.tau_act_nm - st.local_nm) * m.dq_rad_s, dt_s, credit)
     w = passivity.margin(port, np.asarray(rx.energy_in_j) + p.initial_energy_j)
-    er = aflc.errors(p.lam, m.q_rad, m.dq_rad_s, rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2)
-    xi = fuzzy.basis_of(p.fuzzy, aflc.appendix_c_premises(er, m, master=False))
-    f_hat = fuzzy.output(st.theta, xi)
+    er, xi, f_hat = aflc.terms(p.lam, p.fuzzy, False, st.theta, m, rx, master=False)
     tau0 = p.d_hat * er.ddq_r + p.c_hat * er.dq_r - p.tau_e_cancel * m.tau_nm - p.k_ds * er.s + f_hat
     pc = passivity.controller(tau0, p.k_ds, m.dq_rad_s, m.tau_nm, w, dt_s, p.max_damping_nms_per_rad, arm(p))
     g = weight(p, m.q_rad)

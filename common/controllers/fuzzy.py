@@ -1,4 +1,4 @@
-"""Two-input adaptive fuzzy blocks of 3.1 and appendix C (`flcGauss`), vectorised.
+"""Two-input adaptive fuzzy blocks of 3.1 and appendix C (`flcGauss`), compiled.
 
 A block fuzzifies two premise signals X(1), X(2) with 5 Gaussian sets each
 (centres evenly spaced on [low, high], sigma 0.2, an end set held at 1 beyond
@@ -6,15 +6,21 @@ its end of the universe), combines them by product inference over the 25
 rules of appendix C's `Rules` table, and defuzzifies by centre average:
 f = theta^T xi(X) (eqs. 3.1-3.3), one output centre per rule.  The sliding
 variable s enters only the update, theta <- theta - s xi / Gamma per call.
-Shapes: premises (B, n_blocks), s (B,), theta (B, n_blocks, 25).
+Shapes: premises (2, B, n_blocks), s (B,), theta (B, n_blocks, 25).
+
+The basis, the output and appendix C's update are loops compiled by numba
+(eager signatures, cached beside this file): one call per tick whatever the
+batch, where the same arithmetic in numpy takes some thirty calls.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
 from common.controllers import robust_adapt
 from common.params import FuzzyParams, RobustAdaptParams, Scalar, Vec
@@ -27,12 +33,60 @@ RULES: tuple[tuple[int, int], ...] = (
 )  # fmt: skip
 
 
-def _centres(fp: FuzzyParams) -> Vec:
-    return _linspace(fp.low, fp.high, fp.sets_per_input)
+@njit("f8(f8, f8, f8[:], f8, f8, i8[:], i8[:], f8[:], f8[:])", cache=True)
+def block(x1, x2, centres, inv_sigma, scale, first, second, theta, xi):  # type: ignore[no-untyped-def]
+    """One block at premises X(1) = x1, X(2) = x2: its xi (eq. 3.3) written into `xi` (rules,),
+    and theta^T xi (eq. 3.2) returned.  The arguments after x2 are `Sets.args`."""
+    sets = centres.shape[0]
+    mu = np.empty((2, sets))
+    for i in range(2):
+        z = scale * (x1 if i == 0 else x2)
+        norm = 0.0
+        for j in range(sets):
+            d = (z - centres[j]) * inv_sigma
+            if j == 0:
+                d = max(d, 0.0)  # beyond `low` the first set is 1
+            if j == sets - 1:
+                d = min(d, 0.0)  # beyond `high` the last set is 1
+            mu[i, j] = math.exp(-d * d)
+            norm += mu[i, j]
+        for j in range(sets):
+            mu[i, j] /= norm  # the sum over the full rule grid factorises
+    out = 0.0
+    for r in range(first.shape[0]):
+        w = mu[0, first[r]] * mu[1, second[r]]
+        xi[r] = w
+        out += theta[r] * w
+    return out
+
+
+@njit("void(f8[:, :, :], f8[:], f8, f8, i8[:], i8[:], f8[:, :, :], f8[:, :, :], f8[:])", cache=True)
+def _evaluate(x, centres, inv_sigma, scale, first, second, theta, xi, f):  # type: ignore[no-untyped-def]
+    """`block` over every block of every scenario: xi into `xi`, the sum of the blocks' outputs into `f`."""
+    for b in range(x.shape[1]):
+        total = 0.0
+        for k in range(x.shape[2]):
+            total += block(x[0, b, k], x[1, b, k], centres, inv_sigma, scale, first, second, theta[b, k], xi[b, k])
+        f[b] = total
+
+
+@njit("void(f8[:, :], f8[:, :], f8)", cache=True)
+def descend(theta, xi, gain):  # type: ignore[no-untyped-def]
+    """theta <- theta - gain xi in place, one scenario's blocks (gain = dt r s): an Euler step of eq. 3.29."""
+    for k in range(theta.shape[0]):
+        for r in range(theta.shape[1]):
+            theta[k, r] -= gain * xi[k, r]
+
+
+@njit("void(f8[:, :, :], f8[:, :, :], f8[:])", cache=True)
+def _descend_all(theta, xi, gain):  # type: ignore[no-untyped-def]
+    """`descend` for every scenario b with its gain[b]."""
+    for b in range(theta.shape[0]):
+        descend(theta[b], xi[b], gain[b])
 
 
 @lru_cache(maxsize=32)
-def _linspace(low: float, high: float, sets: int) -> Vec:
+def _centres(low: float, high: float, sets: int) -> Vec:
     return np.linspace(low, high, sets)
 
 
@@ -40,57 +94,8 @@ def _linspace(low: float, high: float, sets: int) -> Vec:
 def _rule_order(sets: int) -> np.ndarray:
     """Flat index r1 * sets + r2 of each rule, in the order of the rules table."""
     if sets == 5:
-        return np.array([(r1 - 1) * sets + (r2 - 1) for r1, r2 in RULES])
-    return np.arange(sets * sets)
-
-
-def centres(fp: FuzzyParams) -> Vec:
-    """Membership centres, evenly spaced on [low, high] (a documented choice)."""
-    return _centres(fp).copy()
-
-
-def memberships(fp: FuzzyParams, x: Vec) -> Vec:
-    """Gaussian degrees exp(-((x - c) / sigma)^2) of x in each set, shape x.shape + (sets,).
-
-    As appendix C: the first set is 1 below `low`, the last is 1 above `high`;
-    the inner sets keep their Gaussian value.
-    """
-    z = np.asarray(x, dtype=float) if fp.input_scale == 1.0 else fp.input_scale * np.asarray(x, dtype=float)
-    floor, ceiling = _end_bounds(fp.sets_per_input)
-    d = z[..., None] - _centres(fp)
-    np.multiply(d, 1.0 / fp.sigma, out=d)
-    np.maximum(d, floor, out=d)  # beyond `low` the first set is 1
-    np.minimum(d, ceiling, out=d)  # beyond `high` the last set is 1
-    np.multiply(d, d, out=d)
-    np.negative(d, out=d)
-    return np.exp(d, out=d)
-
-
-@lru_cache(maxsize=8)
-def _end_bounds(sets: int) -> tuple[Vec, Vec]:
-    """Bounds of (x - c) / sigma per set: >= 0 for the first set, <= 0 for the last, free between."""
-    floor = np.full(sets, -np.inf)
-    ceiling = np.full(sets, np.inf)
-    floor[0], ceiling[-1] = 0.0, 0.0
-    return floor, ceiling
-
-
-def basis(fp: FuzzyParams, x1: Vec, x2: Vec) -> Vec:
-    """xi of eq. 3.3 for every block: mu1 mu2 / sum over the rules, in rules-table order.
-
-    x1, x2 are the premises X(1), X(2) of each block, shape (B, n_blocks).
-    """
-    return basis_of(fp, np.array((x1, x2)))
-
-
-def basis_of(fp: FuzzyParams, x: Vec) -> Vec:
-    """`basis` of the premises stacked, x[0] = X(1) and x[1] = X(2), shape (2, B, n_blocks)."""
-    m = memberships(fp, x)
-    m /= np.add.reduce(m, axis=-1, keepdims=True)  # the sum over the full rule grid factorises
-    first, second = _rule_sets(fp.sets_per_input)
-    mu = m[0].take(first, axis=-1)
-    mu *= m[1].take(second, axis=-1)
-    return mu
+        return np.array([(r1 - 1) * sets + (r2 - 1) for r1, r2 in RULES], dtype=np.int64)
+    return np.arange(sets * sets, dtype=np.int64)
 
 
 @lru_cache(maxsize=8)
@@ -100,15 +105,55 @@ def _rule_sets(sets: int) -> tuple[np.ndarray, np.ndarray]:
     return flat // sets, flat % sets
 
 
-def output(theta: Vec, xi: Vec) -> Vec:
-    """Sum over blocks of theta^T xi (eq. 3.2), shape (B,)."""
-    return np.asarray(np.add.reduce(theta * xi, axis=(1, 2)))
+def centres(fp: FuzzyParams) -> Vec:
+    """Membership centres, evenly spaced on [low, high] (a documented choice)."""
+    return _centres(fp.low, fp.high, fp.sets_per_input).copy()
+
+
+@dataclass(frozen=True)
+class Sets:
+    """The fixed arrays of `block`: centres, 1 / sigma, input scale, and each rule's two sets."""
+
+    centres: Vec
+    inv_sigma: float
+    scale: float
+    first: np.ndarray
+    second: np.ndarray
+
+    @property
+    def args(self) -> tuple[Vec, float, float, np.ndarray, np.ndarray]:
+        return self.centres, self.inv_sigma, self.scale, self.first, self.second
+
+
+def sets_of(fp: FuzzyParams) -> Sets:
+    first, second = _rule_sets(fp.sets_per_input)
+    return Sets(_centres(fp.low, fp.high, fp.sets_per_input), 1.0 / fp.sigma, fp.input_scale, first, second)
+
+
+def evaluate(fp: FuzzyParams, theta: Vec, x: Vec) -> tuple[Vec, Vec]:
+    """xi of eq. 3.3 for every block, in rules-table order, and the output f = sum of theta^T xi (eq. 3.2).
+
+    x stacks the premises, x[0] = X(1) and x[1] = X(2), shape (2, B, n_blocks);
+    Gaussian degrees exp(-((x - c) / sigma)^2), the first set 1 below `low` and
+    the last 1 above `high` as in appendix C, mu1 mu2 over their sum.
+    """
+    x = np.asarray(x, dtype=float)
+    xi = np.empty((*x.shape[1:], fp.sets_per_input**2))
+    f = np.empty(x.shape[1])
+    _evaluate(x, *sets_of(fp).args, np.asarray(theta, dtype=float), xi, f)
+    return xi, f
+
+
+def basis(fp: FuzzyParams, x1: Vec, x2: Vec) -> Vec:
+    """xi of eq. 3.3 alone, the premises X(1), X(2) of each block given apart, shape (B, n_blocks)."""
+    x = np.array((x1, x2), dtype=float)
+    return evaluate(fp, np.zeros((*x.shape[1:], fp.sets_per_input**2)), x)[0]
 
 
 def adaptation_rate(fp: FuzzyParams) -> Scalar:
     """Continuous rate r of theta' = -r s xi: appendix C's per-call step 1/Gamma
     applied once every `update_period_s`, so r = 1 / (Gamma h); 0 for Gamma = inf (or h = inf)."""
-    return 0.0 if not np.isfinite(fp.gamma) else 1.0 / (fp.gamma * fp.update_period_s)
+    return 0.0 if not math.isfinite(fp.gamma) else 1.0 / (fp.gamma * fp.update_period_s)
 
 
 def is_robust(fp: FuzzyParams) -> bool:
@@ -127,7 +172,9 @@ def adapt(fp: FuzzyParams, theta: Vec, xi: Vec, s: Vec, dt_s: float, flat: tuple
     rate = adaptation_rate(fp)
     if np.ndim(rate) == 0 and rate == 0.0:
         return theta
-    return np.asarray(theta - ((dt_s * rate) * s)[:, None, None] * xi)
+    out = np.array(theta, dtype=float)
+    _descend_all(out, np.asarray(xi, dtype=float), np.multiply(dt_s * rate, s, dtype=float))
+    return out
 
 
 NO_ROBUST = RobustAdaptParams(theta_max_nm=math.inf, sigma=0.0, dead_zone=0.0)  # the robust law with nothing on
