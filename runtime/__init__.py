@@ -6,3 +6,5 @@ node's clock on the relay's time (`clock`), the
 fixed-period node loop (`loop`), a node's options and entry (`node`), and
 the recording relay (`relay_node`).
 """
+
+VERSION = "0.1.0"  # the software version a recording names (pyproject.toml's)

@@ -35,6 +35,7 @@ from common.errors import TeleopError
 from common.safety import SafetyParams
 from common.simulator import Setup
 from common.validation import Limits
+from runtime import VERSION
 from runtime.clock import synchronise
 from runtime.config import setup_to_dict
 from runtime.control import Control, handshake
@@ -44,7 +45,6 @@ from runtime.node_options import node_parser, read_key, setup_from_args
 from runtime.recorder import RecorderThread
 from runtime.sender import SenderThread
 
-VERSION = "0.1.0"
 DRAIN_MARGIN_S = 0.3  # extra time a node keeps receiving after its loop, beyond the delay
 
 

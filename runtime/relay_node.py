@@ -25,7 +25,7 @@ from channel.relay import EventHook, RefusedHook
 from channel.relay_refusals import diagnostics_metadata, diagnostics_record
 from common import SCHEMA_VERSION, topics
 from common.reasons import Reason
-from runtime.node import VERSION
+from runtime import VERSION
 from runtime.recorder import RecorderThread
 
 STREAMS = {
