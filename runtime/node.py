@@ -38,10 +38,10 @@ from common.validation import Limits
 from runtime import VERSION
 from runtime.clock import synchronise
 from runtime.config import setup_to_dict
-from runtime.control import Control, handshake
+from runtime.control import Control, handshake, read_key
 from runtime.inbox import Inbox, InboxCounts
 from runtime.loop import LoopFigures, Streams, run_loop
-from runtime.node_options import node_parser, read_key, setup_from_args
+from runtime.node_options import node_parser, setup_from_args
 from runtime.recorder import RecorderThread
 from runtime.sender import SenderThread
 

@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from channel.announce import read_key as read_key_file
 from channel.loop import DEFAULT_SPIN_S
 from channel.zenoh_config import DEFAULT_ENDPOINT, add_zenoh_args
-from common.errors import TeleopError
 from common.params import CONTROLLERS, ENVIRONMENTS
 from common.safety import SafetyParams
 from common.simulator import Setup
@@ -93,14 +91,6 @@ def node_parser(role: str) -> argparse.ArgumentParser:
     add_clock_args(p)
     add_zenoh_args(p)
     return p
-
-
-def read_key(path: str | None, option: str = "--control-key") -> bytes | None:
-    """The control key of a key file (None: no file given); a bad file is a TeleopError naming `option`."""
-    try:
-        return read_key_file(path, option)
-    except ValueError as exc:
-        raise TeleopError(str(exc)) from None
 
 
 def setup_from_args(args: argparse.Namespace) -> Setup:

@@ -30,8 +30,7 @@ def _estop(args: argparse.Namespace) -> int:
 
     from channel.zenoh_config import DEFAULT_ENDPOINT, config_from_args
     from common import SCHEMA_VERSION, auth
-    from runtime.control import control_key
-    from runtime.node_options import read_key
+    from runtime.control import control_key, read_key
 
     if args.listen is None and args.connect is None and args.zenoh_config is None:
         args.connect = [DEFAULT_ENDPOINT]
@@ -84,7 +83,7 @@ def _check_up(args: argparse.Namespace) -> None:
     from channel.relay_cli import check_listen_free
     from common.clock import check_injected_s
     from runtime.config import build_setup, scenario_with_sets
-    from runtime.node_options import read_key
+    from runtime.control import read_key
 
     scenario = scenario_with_sets(args.scenario, args.set)
     build_setup(args.controller, args.env, args.delay, args.duration, args.amplitude, None, scenario)

@@ -51,9 +51,8 @@ from channel.realtime import prepare_process
 from channel.zenoh_config import DEFAULT_ENDPOINT, add_zenoh_args, declare_publisher
 from common import topics
 from common.errors import TeleopError
-from runtime.control import Control
+from runtime.control import Control, read_key
 from runtime.node import open_session
-from runtime.node_options import read_key
 from teleop import replay_master
 from teleop.files import checked_mcap
 from teleop.replay_records import STAMP_TOPICS, load, replay_end_ns, restamp, stream_topics, valid_records

@@ -25,7 +25,7 @@ import pytest
 from delivery import check_delivery
 from foxglove_checks import node_report
 from npm_tools import node_modules
-from retries import judge_timing, least_disturbed
+from retries import Excuse, judge_timing, least_disturbed
 
 from common import topics
 from teleop import export, mcap_log, view_layout
@@ -196,15 +196,9 @@ def _run_with_view(out: Path, where: Path) -> dict:
     return report
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="open in issue 12: on this 2-core machine the nodes' delay p99 over the delay stays under the 3 ms bound "
-    "when the test runs alone (2026-12-20: four of four runs at the first attempt, +1.95 to +2.86 ms) but not in "
-    "that day's full suite and in the CI runs before it; the view's own checks pass. The view at "
-    "normal priority instead of SCHED_FIFO 1 was worse alone (7 of 10 attempts over, up to +26 ms). With the view "
-    "beside the run the real-time threads used up to 874-950 ms of a CPU's 1000 ms period, the kernel's RT limit",
-)
-def test_teleop_view_beside_a_live_run_serves_typed_channels_at_its_rate_and_leaves_delivery_unchanged(tmp_path):
+def test_teleop_view_beside_a_live_run_serves_typed_channels_at_its_rate_and_leaves_delivery_unchanged(
+    tmp_path: Path, request: pytest.FixtureRequest
+) -> None:
     """The operator watches the run in Foxglove; the view must not cost the nodes a message."""
     where = node_modules(VIEW_PACKAGES)
 
@@ -218,7 +212,8 @@ def test_teleop_view_beside_a_live_run_serves_typed_channels_at_its_rate_and_lea
         off = [t for t, r in rates.items() if abs(r - RATE_HZ) > 0.1 * RATE_HZ]
         return disturbed or bool(off), score, f"{why}; view rates {rates}"
 
-    out, report = least_disturbed(attempt, judge)
+    excuse = Excuse()
+    out, report = least_disturbed(attempt, judge, excuse=excuse)
     assert report["subprotocol"] == "foxglove.sdk.v1" and report["sawMessages"]
     channels = {c["topic"]: c for c in report["channels"]}
     assert set(channels) == set(vm.SCHEMAS)  # every channel advertised, with its schema
@@ -237,9 +232,9 @@ def test_teleop_view_beside_a_live_run_serves_typed_channels_at_its_rate_and_lea
     print(f"last m2s delay message: {seen}")
     if seen["view_lag_ms"] < 1.0:  # the view kept up with the sent copy: its hold is the relay's
         assert abs(seen["hold_ms"] - DELAY_S * 1e3) < P99_TOL_MS, seen
-    # the nodes' delivery with the view beside them: zero loss, in order, the delay within its bound
-    for f in check_delivery(out, DELAY_S, DURATION_S).values():
-        assert f["p99"] - DELAY_S * 1e3 < P99_TOL_MS
+    # the nodes' delivery with the view beside them: zero loss, in order (check_delivery), the delay within its
+    # bound unless the machine itself was below its floor (tests/retries.py)
+    figures = check_delivery(out, DELAY_S, DURATION_S)
     # the same run exported: an independent reader sees typed channels and wall-clock dates
     for role in ("master", "slave", "relay"):
         exported = out / f"{role}.json.mcap"
@@ -247,6 +242,9 @@ def test_teleop_view_beside_a_live_run_serves_typed_channels_at_its_rate_and_lea
         for channel in node_report(exported)["channels"]:
             assert channel["hasProperties"] and channel["untyped"] == {}, (role, channel["topic"])
             assert int(channel["firstLogTimeNs"]) > 1_577_836_800 * 10**9, "a live run's times are 2020 or later"
+    excuse.apply(request)
+    for f in figures.values():
+        assert f["p99"] - DELAY_S * 1e3 < P99_TOL_MS
 
 
 @pytest.mark.parametrize("argv", [["--rate", "0"], ["--session", "a/b"], ["--duration", "-1"]])
