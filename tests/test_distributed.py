@@ -90,12 +90,11 @@ def run_up(out: Path, controller: str = "aflc1") -> float:
 LiveRunDir = tuple[Path, float]  # the judged run's directory and the wall time of its `teleop up`
 Judged = tuple[str, Path, float, Excuse]  # controller, the judged run, its wall time, why timing is not judged
 CONTROLLERS = ["aflc1", "aflcp"]  # aflcp: the power messages and the passivity layer
-_TAIL_MISS = (
-    "open in issue 9 (tick budget): in the last CI run all three attempts had the one-way delay p99 3.5-3.7 ms "
-    "over the delay (bound 3 ms) with the appendix-C AFLC's node tick work at 240-280 us p50 on 2 vCPUs; loss, "
-    "order, the median and tracking held"
-)
-TAIL_OPEN = {"aflc1": _TAIL_MISS, "aflcp": _TAIL_MISS}  # controller -> why its tail is a known miss (non-strict)
+TAIL_OPEN = {  # controller -> why its tail is a known miss (non-strict)
+    "aflcp": "open in issue 9 (tick budget): in the last CI run all three attempts had the one-way delay p99 "
+    "3.5-3.7 ms over the delay (bound 3 ms) with the node tick work at 240-280 us p50 on 2 vCPUs (aflcp's slave "
+    "still steps its PC and robust law in numpy); loss, order, the median and tracking held"
+}
 MEDIAN_OPEN = {  # controller -> why its median is a known miss (non-strict)
     "aflcp": "open in issue 9 (tick budget): in two full-suite runs (2026-12-15) every attempt of aflcp "
     "was disturbed and the judged one's delay median was 1.12 and 1.59 ms over the delay (bound 1 ms); alone, "

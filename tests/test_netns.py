@@ -37,7 +37,7 @@ from pathlib import Path
 import pytest
 from delivery import check_delivery
 from retries import Excuse, judge_timing, least_disturbed
-from test_distributed import DELAY_S, DURATION_S, TAIL_OPEN
+from test_distributed import DELAY_S, DURATION_S
 from test_real_channel import (
     RUN_TIMEOUT_S,
     Processes,
@@ -171,9 +171,11 @@ def judged(network: Network, tmp_path_factory: pytest.TempPathFactory) -> tuple[
     return least_disturbed(attempt, lambda o: judge_timing(o, DELAY_S, P99_TOL_MS), excuse=excuse), excuse
 
 
-@pytest.mark.xfail(strict=False, reason=TAIL_OPEN["aflc1"])  # the AFLC's tick budget, as in test_distributed
-def test_the_delay_tail_through_the_namespaces_stays_within_its_bound(judged: tuple[Path, Excuse]) -> None:
+def test_the_delay_tail_through_the_namespaces_stays_within_its_bound(
+    judged: tuple[Path, Excuse], request: pytest.FixtureRequest
+) -> None:
     # real links between three network stacks add microseconds, not milliseconds
+    judged[1].apply(request)
     for f in check_delivery(judged[0], DELAY_S, DURATION_S).values():
         assert f["p99"] - DELAY_S * 1e3 < P99_TOL_MS
 
