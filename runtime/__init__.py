@@ -7,4 +7,6 @@ fixed-period node loop (`loop`), a node's options and entry (`node`), and
 the recording relay (`relay_node`).
 """
 
-VERSION = "0.1.0"  # the software version a recording names (pyproject.toml's)
+from importlib.metadata import version
+
+VERSION = version("teleop-aflc")  # the software version a recording names, as installed from pyproject.toml

@@ -126,8 +126,14 @@ class Sets:
 
 
 def sets_of(fp: FuzzyParams) -> Sets:
-    first, second = _rule_sets(fp.sets_per_input)
-    return Sets(_centres(fp.low, fp.high, fp.sets_per_input), 1.0 / fp.sigma, fp.input_scale, first, second)
+    """The fixed arrays of `fp`'s blocks, built once per distinct set of values (read, never written)."""
+    return _sets(fp.low, fp.high, fp.sets_per_input, fp.sigma, fp.input_scale)
+
+
+@lru_cache(maxsize=32)
+def _sets(low: float, high: float, sets: int, sigma: float, scale: float) -> Sets:
+    first, second = _rule_sets(sets)
+    return Sets(_centres(low, high, sets), 1.0 / sigma, scale, first, second)
 
 
 def evaluate(fp: FuzzyParams, theta: Vec, x: Vec) -> tuple[Vec, Vec]:
