@@ -13,7 +13,8 @@ and `channel.realtime.make_realtime` the nodes use:
 - ``system``: `teleop up` (relay, slave, master: Zenoh, recording, relay).
 
 and prints per configuration the median over rounds of the missed-deadline
-fraction and of the period p99 (the worse of the loops in a run).  What the
+fraction, of the period p99 and of the tick work p50 (the worse of the loops
+in a run; the bare loops' is the work they are given).  What the
 ``bare``/``work`` loops miss is the machine's (the hypervisor or the host
 taking the CPU), not the project's; the distance from ``two`` to ``system``
 is what Zenoh, recording and the relay cost.
@@ -52,8 +53,8 @@ def worker(seconds: float, work_us: float, start_ns: int, rt_priority: int, spin
     print(json.dumps({"missed": st.missed / n, "period_p99_ms": st.period_p99_s * 1e3, "realtime": refused}))
 
 
-def run_loops(count: int, args: argparse.Namespace, work_us: float) -> tuple[float, float]:
-    """`count` worker processes half a period apart; (worst missed fraction, worst period p99 ms)."""
+def run_loops(count: int, args: argparse.Namespace, work_us: float) -> tuple[float, float, float]:
+    """`count` worker processes half a period apart; (worst missed fraction, worst period p99 ms, the work µs)."""
     start_ns = time.monotonic_ns() + 1_000_000_000  # interpreters start within a second
     procs = []
     for i in range(count):
@@ -62,11 +63,12 @@ def run_loops(count: int, args: argparse.Namespace, work_us: float) -> tuple[flo
         cmd += ["--spin", repr(args.spin)]
         procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True))
     results = [json.loads(p.communicate()[0]) for p in procs]
-    return max(r["missed"] for r in results), max(r["period_p99_ms"] for r in results)
+    return max(r["missed"] for r in results), max(r["period_p99_ms"] for r in results), work_us
 
 
-def run_system(args: argparse.Namespace) -> tuple[float, float]:
-    """`teleop up` for the same length; (worst missed fraction, worst period p99 ms) of the two nodes."""
+def run_system(args: argparse.Namespace) -> tuple[float, float, float]:
+    """`teleop up` for the same length; (worst missed fraction, worst period p99 ms, worst tick work p50 µs)
+    of the two nodes."""
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", repr(args.seconds), "--out", tmp, "--quiet"]
         cmd += ["--rt-priority", str(args.rt_priority), "--spin", repr(args.spin)]
@@ -74,7 +76,7 @@ def run_system(args: argparse.Namespace) -> tuple[float, float]:
     lines = [line for line in text.splitlines() if line.startswith(("master: {", "slave: {"))]
     nodes = [json.loads(line.split(": ", 1)[1]) for line in lines]
     missed = max(s["missed_deadlines"] / s["scheduled_ticks"] for s in nodes)
-    return missed, max(s["period_p99_ms"] for s in nodes)
+    return missed, max(s["period_p99_ms"] for s in nodes), max(s["tick_work_us_p50"] for s in nodes)
 
 
 def main() -> None:
@@ -98,19 +100,21 @@ def main() -> None:
     }
     if not args.no_system:
         configs["system"] = lambda: run_system(args)
-    results: dict[str, list[tuple[float, float]]] = {name: [] for name in configs}
+    results: dict[str, list[tuple[float, float, float]]] = {name: [] for name in configs}
     for r in range(args.rounds):
         for name, run in configs.items():
             results[name].append(run())
-            missed, p99 = results[name][-1]
-            print(f"round {r + 1} {name:6s}: missed {missed:.3%}, period p99 {p99:.3f} ms", flush=True)
+            missed, p99, work = results[name][-1]
+            print(f"round {r + 1} {name:6s}: missed {missed:.3%}, period p99 {p99:.3f} ms, work p50 {work:.0f} us",
+                  flush=True)  # fmt: skip
     print(f"\n{args.seconds:g} s runs, {args.rounds} rounds, medians (work {args.work_us:g} us, spin {args.spin:g} s):")
-    print("| configuration | missed deadlines | period p99 ms |")
-    print("|---|---|---|")
+    print("| configuration | missed deadlines | period p99 ms | tick work p50 µs |")
+    print("|---|---|---|---|")
     for name, runs in results.items():
-        missed = statistics.median(m for m, _ in runs)
-        p99 = statistics.median(p for _, p in runs)
-        print(f"| {name} | {missed:.3%} | {p99:.3f} |")
+        missed = statistics.median(m for m, _, _ in runs)
+        p99 = statistics.median(p for _, p, _ in runs)
+        work = statistics.median(w for _, _, w in runs)
+        print(f"| {name} | {missed:.3%} | {p99:.3f} | {work:.0f} |")
 
 
 if __name__ == "__main__":

@@ -7,12 +7,14 @@ once; a later n-link arm replaces `inertia` and `gravity_torque` only.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
+from numba import njit
 
-from common import environment
 from common.params import EnvParams, PlantParams, RigidArms, Vec
 
 
@@ -130,17 +132,100 @@ def mechanical_energy(p: Arm, s: PlantState) -> Vec:
     return np.asarray(0.5 * inertia(p, s.t_s) * s.dq_rad_s**2 + potential_energy(p, s.q_rad, s.t_s))
 
 
-def _implicit_velocity(rhs: Vec, den: Vec | float, dry_nm: Vec | float) -> Vec:
-    """Solve den v = rhs - sign(v) F for v, F set-valued at rest: v = 0 (stuck) while |rhs| <= F,
-    else (rhs - sign(rhs) F) / den.  An arm under less than the static friction stays exactly still."""
-    if isinstance(dry_nm, float) and dry_nm == 0.0:
-        return np.asarray(rhs / den)
-    slide = np.abs(rhs) - dry_nm
-    return np.asarray(np.where(slide > 0.0, np.sign(rhs) * slide / den, 0.0))
+def _per_scenario(value: Vec | float, batch: int) -> Vec:
+    """One float64 per scenario, contiguous: a single value repeated, or the array itself."""
+    if isinstance(value, float | int):
+        return np.array([float(value)] * batch)
+    array = np.asarray(value, dtype=float)
+    if array.shape == (batch,) and array.flags.c_contiguous and array.flags.writeable:
+        return array
+    return np.full(batch, array, dtype=float)
 
 
-def _is_unit(gain: Vec | float) -> bool:
-    return bool(gain == 1.0) if isinstance(gain, float | int) else bool(np.all(np.asarray(gain) == 1.0))
+def _build_arm_table(p: Arm, batch: int) -> Vec:
+    rows = []
+    for a in arms(p):
+        values = (a.inertia_kgm2, a.length_m, a.mass_kg, a.gravity_m_s2, a.payload_kg, a.payload_time_s,
+                  a.friction_nms_per_rad, a.coulomb_nm, a.stribeck_nm, a.stribeck_velocity_rad_s,
+                  a.actuator_gain)  # fmt: skip
+        rows.append([_per_scenario(v, batch) for v in values])
+    return np.asarray(rows, dtype=float)
+
+
+def _build_env_table(env: EnvParams | None, batch: int) -> Vec:
+    if env is None:
+        return np.zeros((3, batch))
+    values = (env.contact_rad, env.stiffness_nm_per_rad, env.damping_nms_per_rad)
+    return np.array([_per_scenario(v, batch) for v in values])
+
+
+_cached_arm_table = lru_cache(maxsize=64)(_build_arm_table)
+_cached_env_table = lru_cache(maxsize=64)(_build_env_table)
+
+
+def _arm_table(p: Arm, batch: int) -> Vec:
+    """(arms, 11, B) float64, the arms' parameters per scenario (built once per parameter values), rows:
+    0 D = m L^2 / 3, 1 L, 2 m, 3 g, 4 payload m_p, 5 its pick-up time, 6 viscous c, 7 F_c, 8 F_s - F_c,
+    9 v_s, 10 the actuator gain k_a."""
+    try:
+        return _cached_arm_table(p, batch)
+    except TypeError:  # per-scenario arrays: not hashable
+        return _build_arm_table(p, batch)
+
+
+def _env_table(env: EnvParams | None, batch: int) -> Vec:
+    """(3, B) float64: the wall's contact position, stiffness and damping per scenario (none: zeros)."""
+    try:
+        return _cached_env_table(env, batch)
+    except TypeError:
+        return _build_env_table(env, batch)
+
+
+@njit("void(f8[:, :, :], f8[:, :], f8[:], f8[:], f8[:], f8[:], f8[:], f8, i8, f8, f8[:, :])", cache=True)
+def _integrate(arm, wall, q0, v0, torque, c_ctrl, external, t0_s, substeps, dt_s, out):  # type: ignore[no-untyped-def]
+    """`step`'s substeps for each scenario b: out[:, b] = q, q', mean q'', the torque commanded at the end.
+
+    Per substep: D and G(q) with the payload at the substep's time, the wall's torque and local
+    damping at its start, then den v = rhs - sign(v) F solved for the new velocity, F the dry
+    friction at the start velocity, set-valued at rest (v = 0 while |rhs| <= F)."""
+    h = dt_s / substeps
+    for b in range(q0.shape[0]):
+        q, v, start = q0[b], v0[b], v0[b]
+        k_a = arm[0, 10, b]  # the first arm's actuator drives
+        drive, c_drive = k_a * torque[b], k_a * c_ctrl[b]
+        contact, stiffness, damping = wall[0, b], wall[1, b], wall[2, b]
+        applied = torque[b]
+        t = t0_s
+        for _ in range(substeps):
+            inertia, gravity, viscous, dry = 0.0, 0.0, 0.0, 0.0
+            for a in range(arm.shape[0]):
+                mp = arm[a, 4, b] if t >= arm[a, 5, b] else 0.0
+                inertia = inertia + arm[a, 0, b] + (mp * arm[a, 1, b] ** 2 if mp != 0.0 else 0.0)
+                g = 0.5 * arm[a, 1, b] * arm[a, 2, b] * arm[a, 3, b] * math.cos(q)
+                if mp != 0.0:
+                    g = g + mp * arm[a, 3, b] * arm[a, 1, b] * math.cos(q)
+                gravity = g if a == 0 else gravity + g
+                viscous = viscous + arm[a, 6, b]
+                if arm[a, 8, b] != 0.0:
+                    dry = dry + arm[a, 7, b] + arm[a, 8, b] * math.exp(-((v / arm[a, 9, b]) ** 2))
+                elif arm[a, 7, b] != 0.0:
+                    dry = dry + arm[a, 7, b]
+            penetration = q - contact
+            tau_ext, c_ext = 0.0, 0.0
+            if penetration > 0.0:
+                tau_ext = min(-stiffness * penetration - damping * v, 0.0)
+                c_ext = damping
+            rhs = inertia * v / h + drive + external[b] + c_drive * start + tau_ext + c_ext * v + gravity
+            den = inertia / h + c_drive + c_ext + viscous
+            if dry == 0.0:
+                v = rhs / den
+            else:
+                slide = abs(rhs) - dry
+                v = math.copysign(1.0, rhs) * slide / den if slide > 0.0 else 0.0
+            q = q + h * v
+            applied = torque[b] - c_ctrl[b] * (v - start)
+            t = t + h
+        out[0, b], out[1, b], out[2, b], out[3, b] = q, v, (v - start) / dt_s, applied
 
 
 def step(
@@ -170,24 +255,12 @@ def step(
     PD loop of 4.2 (K2 / D = 7.5e4 1/s) stable at a 1 ms step, where explicit
     Euler diverges.
     """
-    h = dt_s / substeps
-    q, v = s.q_rad, s.dq_rad_s
-    v0 = v
-    k_a = actuator_gain(p)
-    c_ctrl = damping_nms_per_rad
-    c_fric = viscous_nms_per_rad(p)
-    applied: Vec | float = torque_nm
-    t = s.t_s
-    for _ in range(substeps):
-        d = inertia(p, t)
-        tau_ext: Vec | float = 0.0
-        c_ext: Vec | float = 0.0
-        if env is not None:
-            tau_ext, c_ext = environment.torque(env, q, v), environment.damping(env, q)
-        drive, c_drive = (torque_nm, c_ctrl) if _is_unit(k_a) else (k_a * torque_nm, k_a * c_ctrl)
-        rhs = d * v / h + drive + external_nm + c_drive * v0 + tau_ext + c_ext * v + gravity_torque(p, q, t)
-        v = _implicit_velocity(rhs, d / h + c_drive + c_ext + c_fric, dry_friction_limit_nm(p, v))
-        q = q + h * v
-        applied = torque_nm - c_ctrl * (v - v0)
-        t = t + h
-    return PlantState(np.asarray(q), np.asarray(v), np.asarray((v - v0) / dt_s), np.asarray(applied), s.t_s + dt_s)
+    batch = np.shape(s.q_rad)[0]
+    out = np.empty((4, batch))
+    _integrate(
+        _arm_table(p, batch), _env_table(env, batch),
+        _per_scenario(s.q_rad, batch), _per_scenario(s.dq_rad_s, batch), _per_scenario(torque_nm, batch),
+        _per_scenario(damping_nms_per_rad, batch), _per_scenario(external_nm, batch),
+        float(s.t_s), int(substeps), float(dt_s), out,
+    )  # fmt: skip
+    return PlantState(out[0], out[1], out[2], out[3], s.t_s + dt_s)

@@ -40,6 +40,7 @@ session can send one.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -129,10 +130,9 @@ def limit(actuation: Actuation, dq: object, params: SafetyParams) -> Actuation:
         c = max(_scalar(actuation.damping_nms_per_rad), params.c_safe_nms_per_rad)
         return Actuation(torque_nm=np.zeros(np.shape(actuation.torque_nm) or (1,)), damping_nms_per_rad=c)
     bound = params.torque_max_nm
-    tau = np.minimum(np.maximum(np.asarray(actuation.torque_nm, dtype=float), -bound), bound)  # NaN passes, as clip
-    if np.isnan(tau).any():  # a diverged controller: nothing, rather than NaN
-        tau = np.nan_to_num(tau, nan=0.0)
-    return Actuation(torque_nm=tau, damping_nms_per_rad=actuation.damping_nms_per_rad)
+    tau = _scalar(actuation.torque_nm)
+    tau = 0.0 if math.isnan(tau) else min(max(tau, -bound), bound)  # a diverged controller: nothing, rather than NaN
+    return Actuation(torque_nm=np.array([tau]), damping_nms_per_rad=actuation.damping_nms_per_rad)
 
 
 def step(

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from common import plant
-from common.params import PlantParams
+from common.params import EnvParams, PlantParams
 
 DT = 1e-3
 
@@ -69,3 +69,27 @@ def test_reported_actuator_torque_is_the_law_at_the_end_velocity():
     s0 = plant.initial_state(1)
     s1 = plant.step(p, s0, np.array([1.0]), 2.0, DT)
     assert s1.tau_act_nm[0] == pytest.approx(1.0 - 2.0 * s1.dq_rad_s[0])
+
+
+def _implicit_euler(q: float, v: float, torque: float, damping: float, k: float, h: float) -> tuple[float, float]:
+    """B.30 for the thesis's arm against a wall of stiffness k at q_c = 0.1, written out:
+    (D/h + c_ctrl + c) v1 = D v0 / h + tau + c_ctrl v0 + tau_e(q0) + G(q0), then q1 = q0 + h v1."""
+    arm = PlantParams()
+    d = arm.mass_kg * arm.length_m**2 / 3.0
+    gravity = 0.5 * arm.length_m * arm.mass_kg * arm.gravity_m_s2 * math.cos(q)
+    tau_e = min(-k * (q - 0.1), 0.0) if q > 0.1 else 0.0
+    v1 = (d * v / h + torque + damping * v + tau_e + gravity) / (d / h + damping + arm.friction_nms_per_rad)
+    return q + h * v1, v1
+
+
+def test_compiled_step_is_the_implicit_euler_of_b30_written_out():
+    """The kernel integrates B.30 exactly as the equation reads: same state after a contact-making run."""
+    wall = EnvParams(stiffness_nm_per_rad=18.0)
+    s, q, v = plant.initial_state(1), 0.0, 0.0
+    for k in range(2000):
+        torque = 0.3 + 0.2 * math.sin(k * 5e-3)
+        s = plant.step(PlantParams(), s, np.array([torque]), 0.4, DT, 1, wall)
+        q, v = _implicit_euler(q, v, torque, 0.4, 18.0, DT)
+    assert q > 0.1  # the run reached the wall
+    assert s.q_rad[0] == pytest.approx(q, rel=1e-12)
+    assert s.dq_rad_s[0] == pytest.approx(v, rel=1e-9, abs=1e-12)
