@@ -1,6 +1,6 @@
 """Where a node's tick goes: the parts of one live tick, timed in-process (printed, never asserted).
 
-    .venv/bin/python benchmarks/bench_tick.py [--controller aflc1] [--ticks 3000] [--rounds 5]
+    .venv/bin/python benchmarks/bench_tick.py [--controller aflc1] [--ticks 3000] [--rounds 5] [--paced]
 
 Per side (batch of one, the scenario of `teleop up`) and per round, the mean
 time per tick of each part the node loop (`runtime.loop.run_loop`) runs:
@@ -18,7 +18,9 @@ peer session with a subscriber in a second session, what the sender thread
 does), ``validation`` (the inbox's decode,
 checks and queueing of one delivered message, in Zenoh's callback thread)
 and ``writer`` (the recorder thread writing one tick's two records).  Prints
-the median over rounds, in µs.
+the median over rounds, in µs.  ``--paced`` runs one tick per 1 ms period on
+the nodes' `channel.loop.LoopTimer` (sleeping, then spinning, between ticks),
+as a node does; without it the ticks run back to back.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ import numpy as np  # noqa: E402
 import zenoh  # noqa: E402
 from msgpack import Packer  # noqa: E402
 
+from channel.loop import DEFAULT_SPIN_S, LoopTimer  # noqa: E402
 from channel.zenoh_config import build_config, declare_publisher  # noqa: E402
 from common import tick, topics  # noqa: E402
 from common.codec import encode, to_dict  # noqa: E402
@@ -69,7 +72,7 @@ class _Sample:
 
 
 def one_round(
-    role: str, controller: str, ticks: int, pub: zenoh.Publisher, null_pub: zenoh.Publisher, out: Path
+    role: str, controller: str, ticks: int, pub: zenoh.Publisher, null_pub: zenoh.Publisher, out: Path, paced: bool
 ) -> dict[str, float]:
     """Mean µs per tick of each part over `ticks` ticks of one side."""
     setup = build_setup(controller, "hard", 0.25, ticks * 1e-3)
@@ -88,11 +91,18 @@ def one_round(
     total = dict.fromkeys(PARTS, 0)
     clock = time.perf_counter_ns
     writer = Recorder(out / f"{role}-writer.mcap", compression="lz4")
+    timer = LoopTimer(1e-3, start_ns=time.monotonic_ns() + 10_000_000, spin_s=DEFAULT_SPIN_S) if paced else None
+    delivered = b""
     with np.errstate(all="ignore"):
-        for k in range(ticks):
+        for k in range(ticks + 1):
+            # The peer's tick (what this side receives next) runs after this side's, as another process's would.
             peer_out = tick.control(peer, peer_state, k, k * 1e-3, tick.prior(peer, 1))
             peer_state = tick.advance(peer, peer_out.state, peer_out.actuation)
-            delivered = encode(dataclasses.replace(peer_out.outgoing, seq=k, t_send_s=time.time()))  # type: ignore[type-var]
+            if k == 0:
+                delivered = encode(dataclasses.replace(peer_out.outgoing, seq=k, t_send_s=time.time()))  # type: ignore[type-var]
+                continue
+            if timer is not None:
+                timer.wait_next()
             t0 = clock()
             inbox.on_sample(_Sample(delivered))  # type: ignore[arg-type]
             t1 = clock()
@@ -127,6 +137,7 @@ def one_round(
                                ("plant", t8 - t7), ("tick", t8 - t2), ("zenoh_put", t9p - t8),
                                ("writer", t9 - t9p)):  # fmt: skip
                 total[name] += took
+            delivered = encode(dataclasses.replace(peer_out.outgoing, seq=k, t_send_s=time.time()))  # type: ignore[type-var]
     recorder.idle.set()
     sender.close()
     recorder.close()
@@ -143,6 +154,7 @@ def main() -> None:
     p.add_argument("--controller", default="aflc1")
     p.add_argument("--ticks", type=int, default=3000)
     p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--paced", action="store_true", help="one tick per 1 ms period on the nodes' timer, as live")
     args = p.parse_args()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     session = zenoh.open(build_config(mode="peer", listen=[endpoint]))
@@ -154,11 +166,13 @@ def main() -> None:
     null_pub = declare_publisher(session, topics.zenoh_key("bench_tick", "unheard"))
     time.sleep(0.5)  # the subscription reaches the publisher's session
     with tempfile.TemporaryDirectory() as tmp:
-        print(f"{args.controller}, {args.ticks} ticks per round, median over {args.rounds} rounds (µs per tick)")
+        how = "paced at 1 kHz" if args.paced else "back to back"
+        print(f"{args.controller}, {args.ticks} ticks per round {how}, median over {args.rounds} rounds (µs per tick)")
         print(f"{'side':8s}" + "".join(f"{name:>12s}" for name in PARTS))
         for role in ("master", "slave"):
             rounds = [
-                one_round(role, args.controller, args.ticks, pub, null_pub, Path(tmp)) for _ in range(args.rounds)
+                one_round(role, args.controller, args.ticks, pub, null_pub, Path(tmp), args.paced)
+                for _ in range(args.rounds)
             ]
             med = median_over(rounds)
             print(f"{role:8s}" + "".join(f"{med[name]:12.1f}" for name in PARTS))

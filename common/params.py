@@ -8,14 +8,27 @@ NumPy array that broadcasts over the batch.  Units are in the field names.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
 
 Vec = npt.NDArray[np.float64]
 Scalar = float | Vec
+
+T = TypeVar("T")
+
+
+def built_once(cached: Callable[..., T], build: Callable[..., T], *args: Any) -> T:
+    """`cached(*args)`, an `lru_cache` of `build`, for parameter values that hash; `build(*args)` for
+    parameters holding per-scenario arrays (which do not)."""
+    try:
+        return cached(*args)
+    except TypeError:
+        return build(*args)
+
 
 CONTROLLERS = ("pd", "wave", "smc", "aflc1", "aflc2", "tdpa", "aflcp")
 ENVIRONMENTS = ("free", "hard", "soft")

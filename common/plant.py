@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from common.params import EnvParams, PlantParams, RigidArms, Vec
+from common.params import EnvParams, PlantParams, RigidArms, Vec, built_once
 
 
 @dataclass(frozen=True)
@@ -167,18 +167,12 @@ def _arm_table(p: Arm, batch: int) -> Vec:
     """(arms, 11, B) float64, the arms' parameters per scenario (built once per parameter values), rows:
     0 D = m L^2 / 3, 1 L, 2 m, 3 g, 4 payload m_p, 5 its pick-up time, 6 viscous c, 7 F_c, 8 F_s - F_c,
     9 v_s, 10 the actuator gain k_a."""
-    try:
-        return _cached_arm_table(p, batch)
-    except TypeError:  # per-scenario arrays: not hashable
-        return _build_arm_table(p, batch)
+    return built_once(_cached_arm_table, _build_arm_table, p, batch)
 
 
 def _env_table(env: EnvParams | None, batch: int) -> Vec:
     """(3, B) float64: the wall's contact position, stiffness and damping per scenario (none: zeros)."""
-    try:
-        return _cached_env_table(env, batch)
-    except TypeError:
-        return _build_env_table(env, batch)
+    return built_once(_cached_env_table, _build_env_table, env, batch)
 
 
 @njit("void(f8[:, :, :], f8[:, :], f8[:], f8[:], f8[:], f8[:], f8[:], f8, i8, f8, f8[:, :])", cache=True)

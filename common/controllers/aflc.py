@@ -22,7 +22,9 @@ its fuzzy part ("fuzzy" scope).  Adaptation runs either way.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numba import njit
@@ -30,7 +32,7 @@ from numba import njit
 from common.controllers import fuzzy
 from common.controllers.base import Actuation, Measurement
 from common.messages import MasterState, PowerMaster, SlaveState
-from common.params import AFLCParams, FuzzyParams, Scalar, Vec
+from common.params import AFLCParams, FuzzyParams, Scalar, Vec, built_once
 
 BLOCKS = {"appendix_c": (3, 5), "xs": (5, 8)}  # (slave, master) blocks per premise reading
 # (block, premise) whose signal is an acceleration, the arm's own q'' or q_r'' = q_d'' - Lambda e'
@@ -174,7 +176,20 @@ def terms(
 
 def theta_norm(st: AFLCState) -> Vec:
     """Euclidean norm of all adaptive parameters per scenario, for the record."""
-    return np.asarray(np.sqrt((st.theta**2).sum(axis=(1, 2))))
+    norms = np.empty(st.theta.shape[0])
+    _norms(np.asarray(st.theta, dtype=float), norms)
+    return norms
+
+
+@njit("void(f8[:, :, :], f8[:])", cache=True)
+def _norms(theta, out):  # type: ignore[no-untyped-def]
+    """out[b] = |theta[b]|, the Euclidean norm over blocks and rules."""
+    for b in range(theta.shape[0]):
+        total = 0.0
+        for k in range(theta.shape[1]):
+            for r in range(theta.shape[2]):
+                total += theta[b, k, r] * theta[b, k, r]
+        out[b] = math.sqrt(total)
 
 
 def slave_init(p: AFLCParams, batch: int) -> AFLCState:
@@ -183,9 +198,17 @@ def slave_init(p: AFLCParams, batch: int) -> AFLCState:
 
 
 def _appendix_c_step(fp: FuzzyParams, batch: int, dt_s: float) -> Vec:
-    """dt r per scenario for appendix C's law inside the step kernels; 0 when the robust law (or none) adapts."""
+    """dt r per scenario for appendix C's law inside the step kernels; 0 when the robust law (or none) adapts
+    (built once per parameter values; read, never written)."""
+    return built_once(_cached_step, _build_step, fp, batch, dt_s)
+
+
+def _build_step(fp: FuzzyParams, batch: int, dt_s: float) -> Vec:
     rate = 0.0 if fuzzy.is_robust(fp) else fuzzy.adaptation_rate(fp)
     return np.multiply(dt_s, rate, out=np.empty(batch))
+
+
+_cached_step = lru_cache(maxsize=32)(_build_step)
 
 
 def _adapted(fp: FuzzyParams, before: Vec, after: Vec, xi: Vec, s: Vec, dt_s: float, flat: tuple) -> Vec:
