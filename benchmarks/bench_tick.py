@@ -20,7 +20,8 @@ checks and queueing of one delivered message, in Zenoh's callback thread)
 and ``writer`` (the recorder thread writing one tick's two records).  Prints
 the median over rounds, in µs.  ``--paced`` runs one tick per 1 ms period on
 the nodes' `channel.loop.LoopTimer` (sleeping, then spinning, between ticks),
-as a node does; without it the ticks run back to back.
+as a node does (`--spin`: the timer's spin before each deadline; near the
+period, the CPU never idles); without it the ticks run back to back.
 """
 
 from __future__ import annotations
@@ -72,7 +73,14 @@ class _Sample:
 
 
 def one_round(
-    role: str, controller: str, ticks: int, pub: zenoh.Publisher, null_pub: zenoh.Publisher, out: Path, paced: bool
+    role: str,
+    controller: str,
+    ticks: int,
+    pub: zenoh.Publisher,
+    null_pub: zenoh.Publisher,
+    out: Path,
+    paced: bool,
+    spin_s: float,
 ) -> dict[str, float]:
     """Mean µs per tick of each part over `ticks` ticks of one side."""
     setup = build_setup(controller, "hard", 0.25, ticks * 1e-3)
@@ -91,7 +99,7 @@ def one_round(
     total = dict.fromkeys(PARTS, 0)
     clock = time.perf_counter_ns
     writer = Recorder(out / f"{role}-writer.mcap", compression="lz4")
-    timer = LoopTimer(1e-3, start_ns=time.monotonic_ns() + 10_000_000, spin_s=DEFAULT_SPIN_S) if paced else None
+    timer = LoopTimer(1e-3, start_ns=time.monotonic_ns() + 10_000_000, spin_s=spin_s) if paced else None
     delivered = b""
     with np.errstate(all="ignore"):
         for k in range(ticks + 1):
@@ -155,6 +163,7 @@ def main() -> None:
     p.add_argument("--ticks", type=int, default=3000)
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--paced", action="store_true", help="one tick per 1 ms period on the nodes' timer, as live")
+    p.add_argument("--spin", type=float, default=DEFAULT_SPIN_S, help="with --paced: the timer's spin (s)")
     args = p.parse_args()
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     session = zenoh.open(build_config(mode="peer", listen=[endpoint]))
@@ -166,12 +175,12 @@ def main() -> None:
     null_pub = declare_publisher(session, topics.zenoh_key("bench_tick", "unheard"))
     time.sleep(0.5)  # the subscription reaches the publisher's session
     with tempfile.TemporaryDirectory() as tmp:
-        how = "paced at 1 kHz" if args.paced else "back to back"
+        how = f"paced at 1 kHz, spin {args.spin:g} s" if args.paced else "back to back"
         print(f"{args.controller}, {args.ticks} ticks per round {how}, median over {args.rounds} rounds (µs per tick)")
         print(f"{'side':8s}" + "".join(f"{name:>12s}" for name in PARTS))
         for role in ("master", "slave"):
             rounds = [
-                one_round(role, args.controller, args.ticks, pub, null_pub, Path(tmp), args.paced)
+                one_round(role, args.controller, args.ticks, pub, null_pub, Path(tmp), args.paced, args.spin)
                 for _ in range(args.rounds)
             ]
             med = median_over(rounds)
