@@ -30,6 +30,14 @@ def built_once(cached: Callable[..., T], build: Callable[..., T], *args: Any) ->
         return build(*args)
 
 
+def rows(values: tuple[Scalar | bool, ...], batch: int) -> Vec:
+    """(len(values), B) float64: each value one per scenario, or one for all."""
+    out = np.empty((len(values), batch))
+    for i, value in enumerate(values):
+        out[i] = value
+    return out
+
+
 CONTROLLERS = ("pd", "wave", "smc", "aflc1", "aflc2", "tdpa", "aflcp")
 ENVIRONMENTS = ("free", "hard", "soft")
 

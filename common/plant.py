@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from common.params import EnvParams, PlantParams, RigidArms, Vec, built_once
+from common.params import EnvParams, PlantParams, RigidArms, Vec, built_once, rows
 
 
 @dataclass(frozen=True)
@@ -132,31 +132,21 @@ def mechanical_energy(p: Arm, s: PlantState) -> Vec:
     return np.asarray(0.5 * inertia(p, s.t_s) * s.dq_rad_s**2 + potential_energy(p, s.q_rad, s.t_s))
 
 
-def _per_scenario(value: Vec | float, batch: int) -> Vec:
-    """One float64 per scenario, contiguous: a single value repeated, or the array itself."""
-    if isinstance(value, float | int):
-        return np.array([float(value)] * batch)
-    array = np.asarray(value, dtype=float)
-    if array.shape == (batch,) and array.flags.c_contiguous and array.flags.writeable:
-        return array
-    return np.full(batch, array, dtype=float)
-
-
 def _build_arm_table(p: Arm, batch: int) -> Vec:
-    rows = []
+    tables = []
     for a in arms(p):
         values = (a.inertia_kgm2, a.length_m, a.mass_kg, a.gravity_m_s2, a.payload_kg, a.payload_time_s,
                   a.friction_nms_per_rad, a.coulomb_nm, a.stribeck_nm, a.stribeck_velocity_rad_s,
                   a.actuator_gain)  # fmt: skip
-        rows.append([_per_scenario(v, batch) for v in values])
-    return np.asarray(rows, dtype=float)
+        tables.append(rows(values, batch))
+    return np.array(tables)
 
 
 def _build_env_table(env: EnvParams | None, batch: int) -> Vec:
     if env is None:
         return np.zeros((3, batch))
     values = (env.contact_rad, env.stiffness_nm_per_rad, env.damping_nms_per_rad)
-    return np.array([_per_scenario(v, batch) for v in values])
+    return rows(values, batch)
 
 
 _cached_arm_table = lru_cache(maxsize=64)(_build_arm_table)
@@ -175,20 +165,22 @@ def _env_table(env: EnvParams | None, batch: int) -> Vec:
     return built_once(_cached_env_table, _build_env_table, env, batch)
 
 
-@njit("void(f8[:, :, :], f8[:, :], f8[:], f8[:], f8[:], f8[:], f8[:], f8, i8, f8, f8[:, :])", cache=True)
-def _integrate(arm, wall, q0, v0, torque, c_ctrl, external, t0_s, substeps, dt_s, out):  # type: ignore[no-untyped-def]
-    """`step`'s substeps for each scenario b: out[:, b] = q, q', mean q'', the torque commanded at the end.
+@njit("void(f8[:, :, :], f8[:, :], f8[:, :], f8, i8, f8, f8[:, :])", cache=True)
+def _integrate(arm, wall, inputs, t0_s, substeps, dt_s, out):  # type: ignore[no-untyped-def]
+    """`step`'s substeps for each scenario b: out[:, b] = q, q', mean q'', the torque commanded at the end;
+    inputs[:, b] = the start q, q', the torque, its local damping and the external torque.
 
     Per substep: D and G(q) with the payload at the substep's time, the wall's torque and local
     damping at its start, then den v = rhs - sign(v) F solved for the new velocity, F the dry
     friction at the start velocity, set-valued at rest (v = 0 while |rhs| <= F)."""
     h = dt_s / substeps
-    for b in range(q0.shape[0]):
-        q, v, start = q0[b], v0[b], v0[b]
+    for b in range(inputs.shape[1]):
+        q, v, start = inputs[0, b], inputs[1, b], inputs[1, b]
+        torque, c_ctrl, external = inputs[2, b], inputs[3, b], inputs[4, b]
         k_a = arm[0, 10, b]  # the first arm's actuator drives
-        drive, c_drive = k_a * torque[b], k_a * c_ctrl[b]
+        drive, c_drive = k_a * torque, k_a * c_ctrl
         contact, stiffness, damping = wall[0, b], wall[1, b], wall[2, b]
-        applied = torque[b]
+        applied = torque
         t = t0_s
         for _ in range(substeps):
             inertia, gravity, viscous, dry = 0.0, 0.0, 0.0, 0.0
@@ -209,7 +201,7 @@ def _integrate(arm, wall, q0, v0, torque, c_ctrl, external, t0_s, substeps, dt_s
             if penetration > 0.0:
                 tau_ext = min(-stiffness * penetration - damping * v, 0.0)
                 c_ext = damping
-            rhs = inertia * v / h + drive + external[b] + c_drive * start + tau_ext + c_ext * v + gravity
+            rhs = inertia * v / h + drive + external + c_drive * start + tau_ext + c_ext * v + gravity
             den = inertia / h + c_drive + c_ext + viscous
             if dry == 0.0:
                 v = rhs / den
@@ -217,7 +209,7 @@ def _integrate(arm, wall, q0, v0, torque, c_ctrl, external, t0_s, substeps, dt_s
                 slide = abs(rhs) - dry
                 v = math.copysign(1.0, rhs) * slide / den if slide > 0.0 else 0.0
             q = q + h * v
-            applied = torque[b] - c_ctrl[b] * (v - start)
+            applied = torque - c_ctrl * (v - start)
             t = t + h
         out[0, b], out[1, b], out[2, b], out[3, b] = q, v, (v - start) / dt_s, applied
 
@@ -251,10 +243,14 @@ def step(
     """
     batch = np.shape(s.q_rad)[0]
     out = np.empty((4, batch))
+    signals = (s.q_rad, s.dq_rad_s, torque_nm, damping_nms_per_rad, external_nm)
     _integrate(
-        _arm_table(p, batch), _env_table(env, batch),
-        _per_scenario(s.q_rad, batch), _per_scenario(s.dq_rad_s, batch), _per_scenario(torque_nm, batch),
-        _per_scenario(damping_nms_per_rad, batch), _per_scenario(external_nm, batch),
-        float(s.t_s), int(substeps), float(dt_s), out,
-    )  # fmt: skip
+        _arm_table(p, batch),
+        _env_table(env, batch),
+        rows(signals, batch),
+        float(s.t_s),
+        int(substeps),
+        float(dt_s),
+        out,
+    )
     return PlantState(out[0], out[1], out[2], out[3], s.t_s + dt_s)

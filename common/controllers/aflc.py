@@ -32,7 +32,7 @@ from numba import njit
 from common.controllers import fuzzy
 from common.controllers.base import Actuation, Measurement
 from common.messages import MasterState, PowerMaster, SlaveState
-from common.params import AFLCParams, FuzzyParams, Scalar, Vec, built_once
+from common.params import AFLCParams, FuzzyParams, Vec, built_once, rows
 
 BLOCKS = {"appendix_c": (3, 5), "xs": (5, 8)}  # (slave, master) blocks per premise reading
 # (block, premise) whose signal is an acceleration, the arm's own q'' or q_r'' = q_d'' - Lambda e'
@@ -155,20 +155,14 @@ def _master_law(  # type: ignore[no-untyped-def]
         fuzzy.descend(theta[b], xi[b], step[b] * s)
 
 
-def _rows(signals: tuple[Scalar, ...], batch: int) -> Vec:
-    """(signals, batch) float rows, each signal one value per scenario or one for all."""
-    rows = np.array(signals, dtype=float).reshape(len(signals), -1)
-    return rows if rows.shape[1] == batch else np.repeat(rows, batch, axis=1)
-
-
 def terms(
     lam: float, fp: FuzzyParams, xs: bool, theta: Vec, m: Measurement, rx: Kinematic, master: bool
 ) -> tuple[Errors, Vec, Vec]:
     """The errors against the delayed far side (eqs. 3.7-3.13), the basis xi (B, blocks, 25) and
     the fuzzy output F^ (B,) at the premises of the module docstring ("xs" if `xs`)."""
     batch = theta.shape[0]
-    own = _rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2), batch)
-    far = _rows((rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2), batch)
+    own = rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2), batch)
+    far = rows((rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2), batch)
     err, xi, f = np.empty((3, batch)), np.empty(theta.shape), np.empty(batch)
     _terms(lam, own, far, master, xs, *fuzzy.sets_of(fp).args, np.asarray(theta, dtype=float), err, xi, f)
     return Errors(err[0], err[1], err[2]), xi, f
@@ -222,8 +216,8 @@ def slave_step(
     """Eq. 4.10 with adaptive law 4.11; tau_e is measured and cancelled."""
     batch = st.theta.shape[0]
     gains = np.array((p.lam, p.k_ds, p.d_hat, p.c_hat, p.g_hat))
-    own = _rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm), batch)
-    far = _rows((rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2), batch)
+    own = rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm), batch)
+    far = rows((rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2), batch)
     theta, xi, out = np.array(st.theta, dtype=float), np.empty(st.theta.shape), np.empty((3, batch))
     step = _appendix_c_step(p.fuzzy, batch, dt_s)
     _slave_law(gains, own, far, p.premises == "xs", *fuzzy.sets_of(p.fuzzy).args, theta, xi, step, out)
@@ -243,8 +237,8 @@ def master_step(
     """Eq. 4.12 with laws 4.13-4.14, and the precaution switch of 5.4."""
     batch = st.theta.shape[0]
     gains = np.array((p.lam, p.k_dm, p.d_hat, p.c_hat, p.g_hat, p.m_hat_bar, p.b_hat_bar, p.g_hat_bar))
-    own = _rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2), batch)
-    far = _rows((rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2, rx.tau_fb_nm, rx.contact), batch)
+    own = rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2), batch)
+    far = rows((rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2, rx.tau_fb_nm, rx.contact), batch)
     theta, xi, out = np.array(st.theta, dtype=float), np.empty(st.theta.shape), np.empty((4, batch))
     step = _appendix_c_step(p.fuzzy, batch, dt_s)
     _master_law(

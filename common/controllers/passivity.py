@@ -43,16 +43,18 @@ whole period of full torque applied).  The PC takes alpha = max(0, (tau0 v0 dt
 side's energy is on its way), then clips the command u = tau0 - alpha v0 to
 the interval where f(u) <= W (to f's minimum when W is too negative for any
 u), so the predicted output never exceeds W; with an exact model it is the
-energy out, and W stays >= 0.
+energy out, and W stays >= 0.  The PC is one loop over the batch compiled by numba.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from common.params import Scalar, Vec
+from common.params import Scalar, Vec, rows
 
 
 @dataclass(frozen=True)
@@ -107,30 +109,43 @@ class ArmModel:
 
 def controller(
     tau0_nm: Scalar,
-    own_damping_nms_per_rad: float,
+    own_damping_nms_per_rad: Scalar,
     dq_rad_s: Scalar,
     external_nm: Scalar,
     margin_j: Scalar,
     dt_s: float,
-    max_nms_per_rad: float,
+    max_nms_per_rad: Scalar,
     arm: ArmModel,
 ) -> Control:
-    """PC: capped damper alpha, then u clipped to {u : f(u) <= W} (module docstring).
+    """PC: capped damper alpha, then u clipped to {u : f(u) <= W} (module docstring), per scenario.
 
     Where no u meets f(u) <= W the discriminant is negative, both bounds are
     f's minimiser -q1 / (2 q2), and the clip returns it.
     """
-    v = np.asarray(dq_rad_s, dtype=float)
-    w = np.asarray(margin_j, dtype=float)
-    v2dt = v * v * dt_s
-    excess = np.asarray(tau0_nm, dtype=float) * v * dt_s - w
-    alpha = np.minimum(np.maximum(excess, 0.0) / np.maximum(v2dt, 1e-300), max_nms_per_rad)
-    c = own_damping_nms_per_rad + alpha
-    g = dt_s / (arm.inertia_kgm2 + (c + arm.friction_nms_per_rad) * dt_s)
-    e = np.asarray(external_nm, dtype=float) - arm.friction_nms_per_rad * v
-    # f(u) / dt = (a u + b)(g u + v1e) with a = 1 - c g, b = -c g e, v1e = v0 + g e
-    a, b, v1e = 1.0 - c * g, -c * g * e, v + g * e
-    q2, q1, q0 = a * g, a * v1e + b * g, b * v1e - w / dt_s
-    root = np.sqrt(np.maximum(q1 * q1 - 4.0 * q2 * q0, 0.0))
-    u = np.minimum(np.maximum(tau0_nm - alpha * v, (-q1 - root) / (2.0 * q2)), (-q1 + root) / (2.0 * q2))
-    return Control(np.asarray(u), np.asarray(alpha))
+    inputs = (tau0_nm, own_damping_nms_per_rad, dq_rad_s, external_nm, margin_j, max_nms_per_rad,
+              arm.inertia_kgm2, arm.friction_nms_per_rad)  # fmt: skip
+    batch = np.size(dq_rad_s)
+    out = np.empty((2, batch))
+    _control(rows(inputs, batch), float(dt_s), out)
+    return Control(out[0], out[1])
+
+
+@njit("void(f8[:, :], f8, f8[:, :])", cache=True)
+def _control(signals, dt_s, out):  # type: ignore[no-untyped-def]
+    """`controller` for each scenario b: out[:, b] = (u, alpha); signals = (tau0, own damping, v0, e0, W,
+    alpha cap, D^, c_f^), each (B,)."""
+    for b in range(signals.shape[1]):
+        tau0, own, v, external = signals[0, b], signals[1, b], signals[2, b], signals[3, b]
+        w, cap, inertia, friction = signals[4, b], signals[5, b], signals[6, b], signals[7, b]
+        v2dt = v * v * dt_s
+        excess = tau0 * v * dt_s - w
+        alpha = np.minimum(np.maximum(excess, 0.0) / np.maximum(v2dt, 1e-300), cap)
+        c = own + alpha
+        g = dt_s / (inertia + (c + friction) * dt_s)
+        e = external - friction * v
+        # f(u) / dt = (a u + b)(g u + v1e) with a = 1 - c g, b = -c g e, v1e = v0 + g e
+        a, b_, v1e = 1.0 - c * g, -c * g * e, v + g * e
+        q2, q1, q0 = a * g, a * v1e + b_ * g, b_ * v1e - w / dt_s
+        root = math.sqrt(np.maximum(q1 * q1 - 4.0 * q2 * q0, 0.0))
+        out[0, b] = np.minimum(np.maximum(tau0 - alpha * v, (-q1 - root) / (2.0 * q2)), (-q1 + root) / (2.0 * q2))
+        out[1, b] = alpha

@@ -15,6 +15,7 @@ optional:
 With a diagonal gain the Euclidean projection onto a box is the clip of each
 centre, so every centre stays in [-theta_max, theta_max] whatever s does,
 and |F^| <= n_blocks theta_max since the rule weights xi sum to 1.
+The step is one loop over the batch compiled by numba (eager signature, cached).
 """
 
 from __future__ import annotations
@@ -22,13 +23,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
-from common.params import RobustAdaptParams, Scalar, Vec
-
-
-def _per_scenario(x: Scalar) -> Vec:
-    """A value per scenario (or one for all), shaped to broadcast over (B, blocks, rules)."""
-    return np.reshape(np.asarray(x, dtype=float), (-1, 1, 1))
+from common.params import RobustAdaptParams, Scalar, Vec, rows
 
 
 def _positive(x: Scalar) -> bool:
@@ -36,37 +33,35 @@ def _positive(x: Scalar) -> bool:
     return x > 0.0 if isinstance(x, float | int) else bool(np.any(np.asarray(x) > 0.0))
 
 
-def dead_zone(s: Vec, delta: Scalar) -> Vec:
-    """s_D = s - delta sat(s / delta): zero inside |s| <= delta, s -/+ delta beyond."""
-    if not _positive(delta):
-        return np.asarray(s)
-    return np.asarray(np.sign(s) * np.maximum(np.abs(s) - delta, 0.0))
-
-
-def leakage(rp: RobustAdaptParams, theta: Vec, s: Vec) -> Vec:
-    """sigma theta (sigma-modification) or sigma |s| theta (e-modification), per centre."""
-    if not _positive(rp.sigma):
-        return np.zeros_like(theta)
-    if rp.modification == "e":
-        return np.asarray(_per_scenario(rp.sigma) * np.abs(s)[:, None, None] * theta)
-    return np.asarray(_per_scenario(rp.sigma) * theta)
-
-
-def project(theta: Vec, bound: Scalar) -> Vec:
-    """Euclidean projection onto the box |theta_j| <= bound (the clip of each centre)."""
-    if isinstance(bound, float | int):
-        return np.asarray(theta) if not math.isfinite(bound) else np.minimum(np.maximum(theta, -bound), bound)
-    if not np.any(np.isfinite(bound)):
-        return np.asarray(theta)
-    b = _per_scenario(bound)
-    return np.asarray(np.clip(theta, -b, b))
-
-
 def update(rp: RobustAdaptParams, theta: Vec, xi: Vec, s: Vec, rate: Scalar, dt_s: float) -> Vec:
     """One step of theta' = Proj(-r (s_D xi + leak)) (module docstring); theta (B, blocks, rules).
-
     Every field of `rp` and the rate may hold one value per scenario of the batch.
     """
-    s_d = dead_zone(np.asarray(s, dtype=float), rp.dead_zone)
-    step = s_d[:, None, None] * xi + leakage(rp, theta, np.asarray(s, dtype=float))
-    return project(np.asarray(theta - (dt_s * _per_scenario(rate)) * step), rp.theta_max_nm)
+    theta = np.ascontiguousarray(theta, dtype=float)
+    batch = theta.shape[0]
+    out = np.empty(theta.shape)
+    _update(
+        rows((rp.dead_zone, rp.sigma, rp.theta_max_nm, rate), batch), _positive(rp.sigma), rp.modification == "e",
+        theta, np.ascontiguousarray(xi, dtype=float), np.ascontiguousarray(s, dtype=float), float(dt_s), out,
+    )  # fmt: skip
+    return out
+
+
+@njit("void(f8[:, :], b1, b1, f8[:, :, :], f8[:, :, :], f8[:], f8, f8[:, :, :])", cache=True)
+def _update(params, leak_on, e_mod, theta, xi, s, dt_s, out):  # type: ignore[no-untyped-def]
+    """`update` per scenario b and centre: params[:, b] = (delta, sigma, theta_max, r); the leakage
+    applies when `leak_on` (some sigma > 0), e-modification when `e_mod`; the clip to +-theta_max
+    leaves a centre as it is for an infinite bound."""
+    for b in range(theta.shape[0]):
+        delta, sigma, bound, rate = params[0, b], params[1, b], params[2, b], params[3, b]
+        s_b = s[b]
+        s_d = s_b
+        if delta > 0.0:
+            s_d = math.copysign(1.0, s_b) * np.maximum(abs(s_b) - delta, 0.0) if s_b != 0.0 else 0.0 * s_b
+        gain = sigma * abs(s_b) if e_mod else sigma
+        step = dt_s * rate
+        for k in range(theta.shape[1]):
+            for r in range(theta.shape[2]):
+                leak = gain * theta[b, k, r] if leak_on else 0.0
+                moved = theta[b, k, r] - step * (s_d * xi[b, k, r] + leak)
+                out[b, k, r] = np.minimum(np.maximum(moved, -bound), bound)
