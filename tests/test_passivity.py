@@ -12,6 +12,14 @@ from common.controllers import passivity
 from common.params import HARD_STIFFNESS_NM_PER_RAD, EnvParams, SimParams, TDPAParams
 from common.simulator import Setup, simulate
 
+IDLE_PC = (0.0, 0.0, np.array([0.0]), 0.0)  # the PC's inputs of an arm at rest: tau0, damping, q', e0
+IDLE_CAP = (0.0, passivity.ArmModel(1.0, 0.0))  # no damper, a unit inertia
+
+
+def observe(port: passivity.PortEnergy, power_w: np.ndarray, dt_s: float) -> passivity.PortEnergy:
+    """The port's observer alone (`passivity.tick`, no credit, nothing from the far side)."""
+    return passivity.tick(port, power_w, 0.0, 0.0, *IDLE_PC, dt_s, *IDLE_CAP)[0]
+
 
 def test_observer_energy_is_the_integral_of_port_power() -> None:
     """Power to the robot P = tau v = cos(2 pi t) sin(2 pi t) = sin(4 pi t) / 2 over one second:
@@ -21,15 +29,15 @@ def test_observer_energy_is_the_integral_of_port_power() -> None:
     port = passivity.initial(1)
     for k in range(int(round(1.0 / dt))):
         t = (k + 0.5) * dt  # midpoint rule
-        port = passivity.observe(port, np.array([math.cos(2 * math.pi * t) * math.sin(2 * math.pi * t)]), dt)
+        port = observe(port, np.array([math.cos(2 * math.pi * t) * math.sin(2 * math.pi * t)]), dt)
     assert float(port.energy_out_j[0]) == pytest.approx(1.0 / (2.0 * math.pi), rel=1e-6)
     assert float(port.energy_in_j[0]) == pytest.approx(1.0 / (2.0 * math.pi), rel=1e-6)
 
 
 def test_observer_credits_friction_dissipation_to_the_margin() -> None:
     """A port whose arm dissipated E through friction may give out E more than it received."""
-    port = passivity.observe(passivity.initial(1), np.array([0.0]), 0.5, friction_w=np.array([0.2]))
-    assert float(passivity.margin(port, 0.3)[0]) == pytest.approx(0.3 + 0.1)
+    _, margin_j, _ = passivity.tick(passivity.initial(1), np.array([0.0]), 0.2, 0.3, *IDLE_PC, 0.5, *IDLE_CAP)
+    assert float(margin_j[0]) == pytest.approx(0.3 + 0.1)
 
 
 def hard_wall_run(passivity_control: bool, delay_s: float = 1.0) -> tuple[metrics.Metrics, np.ndarray]:

@@ -32,7 +32,7 @@ from numba import njit
 from common.controllers import fuzzy
 from common.controllers.base import Actuation, Measurement
 from common.messages import MasterState, PowerMaster, SlaveState
-from common.params import AFLCParams, FuzzyParams, Vec, built_once, rows
+from common.params import AFLCParams, FuzzyParams, Scalar, Vec, built_once, rows
 
 BLOCKS = {"appendix_c": (3, 5), "xs": (5, 8)}  # (slave, master) blocks per premise reading
 # (block, premise) whose signal is an acceleration, the arm's own q'' or q_r'' = q_d'' - Lambda e'
@@ -161,8 +161,8 @@ def terms(
     """The errors against the delayed far side (eqs. 3.7-3.13), the basis xi (B, blocks, 25) and
     the fuzzy output F^ (B,) at the premises of the module docstring ("xs" if `xs`)."""
     batch = theta.shape[0]
-    own = rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2), batch)
-    far = rows((rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2), batch)
+    signals = rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2, rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2), batch)
+    own, far = signals[:3], signals[3:]
     err, xi, f = np.empty((3, batch)), np.empty(theta.shape), np.empty(batch)
     _terms(lam, own, far, master, xs, *fuzzy.sets_of(fp).args, np.asarray(theta, dtype=float), err, xi, f)
     return Errors(err[0], err[1], err[2]), xi, f
@@ -205,22 +205,44 @@ def _build_step(fp: FuzzyParams, batch: int, dt_s: float) -> Vec:
 _cached_step = lru_cache(maxsize=32)(_build_step)
 
 
+def _gains(p: AFLCParams, side: str) -> Vec:
+    """The kernels' gains: slave (Lambda, K_Ds, D^, C^, G^), master (Lambda, K_Dm, D^, C^, G^, M^bar,
+    B^bar, G^bar); built once per parameter values, read, never written."""
+    if side == "slave":
+        return np.array((p.lam, p.k_ds, p.d_hat, p.c_hat, p.g_hat))
+    return np.array((p.lam, p.k_dm, p.d_hat, p.c_hat, p.g_hat, p.m_hat_bar, p.b_hat_bar, p.g_hat_bar))
+
+
+_cached_gains = lru_cache(maxsize=32)(_gains)
+
+
 def _adapted(fp: FuzzyParams, before: Vec, after: Vec, xi: Vec, s: Vec, dt_s: float, flat: tuple) -> Vec:
     """The centres after the step: the kernels' appendix-C update, or the robust update of the old ones."""
     return fuzzy.robust_update(fp, before, xi, s, dt_s, flat) if fuzzy.is_robust(fp) else after
+
+
+def slave_law(
+    gains: Vec, xs: bool, fp: FuzzyParams, theta: Vec, own: tuple[Scalar, ...], rx: Kinematic, step: Scalar
+) -> tuple[Vec, Vec, Vec]:
+    """Eq. 4.10 over the batch: rows (tau_sc, s, F^), the centres after appendix C's update by `step`
+    (dt r, 0 for none; in a copy), and the basis xi.  gains = (Lambda, K_Ds, D^, C^, G^); own =
+    (q, q', q'', tau_e) per scenario; rx the delayed master."""
+    batch = theta.shape[0]
+    signals = rows((*own, rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2), batch)
+    after, xi, out = np.array(theta, dtype=float), np.empty(theta.shape), np.empty((3, batch))
+    steps = step if isinstance(step, np.ndarray) else np.full(batch, float(step))
+    _slave_law(gains, signals[:4], signals[4:], xs, *fuzzy.sets_of(fp).args, after, xi, steps, out)
+    return out, after, xi
 
 
 def slave_step(
     p: AFLCParams, st: AFLCState, m: Measurement, rx: MasterState, dt_s: float
 ) -> tuple[AFLCState, Actuation, SlaveState]:
     """Eq. 4.10 with adaptive law 4.11; tau_e is measured and cancelled."""
-    batch = st.theta.shape[0]
-    gains = np.array((p.lam, p.k_ds, p.d_hat, p.c_hat, p.g_hat))
-    own = rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm), batch)
-    far = rows((rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2), batch)
-    theta, xi, out = np.array(st.theta, dtype=float), np.empty(st.theta.shape), np.empty((3, batch))
-    step = _appendix_c_step(p.fuzzy, batch, dt_s)
-    _slave_law(gains, own, far, p.premises == "xs", *fuzzy.sets_of(p.fuzzy).args, theta, xi, step, out)
+    gains = built_once(_cached_gains, _gains, p, "slave")
+    own = (m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm)
+    step = _appendix_c_step(p.fuzzy, st.theta.shape[0], dt_s)
+    out, theta, xi = slave_law(gains, p.premises == "xs", p.fuzzy, st.theta, own, rx, step)
     theta = _adapted(p.fuzzy, st.theta, theta, xi, out[1], dt_s, ACCELERATION_PREMISES[p.premises][0])
     tx = SlaveState(m.seq, m.t_s, m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm, m.tau_nm, m.contact)
     return AFLCState(theta, out[1], out[2]), Actuation(out[0], p.k_ds), tx
@@ -236,9 +258,10 @@ def master_step(
 ) -> tuple[AFLCState, Actuation, MasterState]:
     """Eq. 4.12 with laws 4.13-4.14, and the precaution switch of 5.4."""
     batch = st.theta.shape[0]
-    gains = np.array((p.lam, p.k_dm, p.d_hat, p.c_hat, p.g_hat, p.m_hat_bar, p.b_hat_bar, p.g_hat_bar))
-    own = rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2), batch)
-    far = rows((rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2, rx.tau_fb_nm, rx.contact), batch)
+    gains = built_once(_cached_gains, _gains, p, "master")
+    far_signals = (rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2, rx.tau_fb_nm, rx.contact)
+    signals = rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2, *far_signals), batch)
+    own, far = signals[:3], signals[3:]
     theta, xi, out = np.array(st.theta, dtype=float), np.empty(st.theta.shape), np.empty((4, batch))
     step = _appendix_c_step(p.fuzzy, batch, dt_s)
     _master_law(

@@ -80,14 +80,13 @@ def master_step(
 ) -> tuple[MasterState, Actuation, PowerMaster]:
     """tau_mc = PC(tau_e^dy) (+ g^ cos q_m if compensated); tau_h and the arm's weight are the
     external torques of the PC's prediction."""
-    port = passivity.observe(st.port, (m.tau_act_nm - st.local_nm) * m.dq_rad_s, dt_s)
-    w = passivity.margin(port, np.asarray(rx.energy_in_j) + p.initial_energy_j)
     tau0 = np.asarray(rx.tau_fb_nm, dtype=float) - p.master_damping_nms_per_rad * m.dq_rad_s
-    g = weight(p, m.q_rad) if p.master_weight_compensation else 0.0 * w
+    g = weight(p, m.q_rad) if p.master_weight_compensation else 0.0 * m.dq_rad_s
     external = m.tau_nm - weight(p, m.q_rad) + g  # tau_h and the weight left uncompensated
-    pc = passivity.controller(
-        tau0, p.master_damping_nms_per_rad, m.dq_rad_s, external, w, dt_s, p.max_damping_nms_per_rad, arm(p)
-    )
+    port, w, pc = passivity.tick(
+        st.port, (m.tau_act_nm - st.local_nm) * m.dq_rad_s, 0.0, np.asarray(rx.energy_in_j) + p.initial_energy_j,
+        tau0, p.master_damping_nms_per_rad, m.dq_rad_s, external, dt_s, p.max_damping_nms_per_rad, arm(p),
+    )  # fmt: skip
     tx = PowerMaster(m.seq, m.t_s, m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm, port.energy_in_j, port.energy_out_j)
     damping = p.master_damping_nms_per_rad + pc.alpha_nms_per_rad
     return MasterState(port, w, pc.alpha_nms_per_rad, g), Actuation(pc.torque_nm + g, damping), tx
@@ -104,14 +103,17 @@ def slave_step(
 ) -> tuple[SlaveState, Actuation, PowerSlave]:
     """Eq. 4.10 (appendix-C premises) under the slave port's PC; the robust law updates theta."""
     credit = p.slave_friction_credit_nms_per_rad * m.dq_rad_s**2
-    port = passivity.observe(st.port, (m.tau_act_nm - st.local_nm) * m.dq_rad_s, dt_s, credit)
-    w = passivity.margin(port, np.asarray(rx.energy_in_j) + p.initial_energy_j)
-    er, xi, f_hat = aflc.terms(p.lam, p.fuzzy, False, st.theta, m, rx, master=False)
-    tau0 = p.d_hat * er.ddq_r + p.c_hat * er.dq_r - p.tau_e_cancel * m.tau_nm - p.k_ds * er.s + f_hat
-    pc = passivity.controller(tau0, p.k_ds, m.dq_rad_s, m.tau_nm, w, dt_s, p.max_damping_nms_per_rad, arm(p))
+    gains = np.array((p.lam, p.k_ds, p.d_hat, p.c_hat, 0.0))  # G^ is held locally, outside the port
+    own = (m.q_rad, m.dq_rad_s, m.ddq_rad_s2, p.tau_e_cancel * m.tau_nm)
+    law, _, xi = aflc.slave_law(gains, False, p.fuzzy, st.theta, own, rx, 0.0)
+    tau0, s, f_hat = law
+    port, w, pc = passivity.tick(
+        st.port, (m.tau_act_nm - st.local_nm) * m.dq_rad_s, credit, np.asarray(rx.energy_in_j) + p.initial_energy_j,
+        tau0, p.k_ds, m.dq_rad_s, m.tau_nm, dt_s, p.max_damping_nms_per_rad, arm(p),
+    )  # fmt: skip
     g = weight(p, m.q_rad)
-    theta = robust_adapt.update(p.robust, st.theta, xi, er.s, fuzzy.adaptation_rate(p.fuzzy), dt_s)
-    nxt = SlaveState(port, w, pc.alpha_nms_per_rad, g, theta, er.s, f_hat)
+    theta = robust_adapt.update(p.robust, st.theta, xi, s, fuzzy.adaptation_rate(p.fuzzy), dt_s)
+    nxt = SlaveState(port, w, pc.alpha_nms_per_rad, g, theta, s, f_hat)
     tx = PowerSlave(
         m.seq, m.t_s, m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm, m.tau_nm, m.contact,
         port.energy_in_j, port.energy_out_j,

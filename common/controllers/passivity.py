@@ -71,24 +71,9 @@ def initial(batch: int) -> PortEnergy:
     return PortEnergy(z, z.copy(), z.copy())
 
 
-def observe(port: PortEnergy, power_to_robot_w: Scalar, dt_s: float, friction_w: Scalar = 0.0) -> PortEnergy:
-    """PO: add one period of port power, split by its sign (TDPN energy split), and the friction credit."""
-    p = np.asarray(power_to_robot_w, dtype=float)
-    return PortEnergy(
-        np.asarray(port.energy_in_j + np.maximum(-p, 0.0) * dt_s),
-        np.asarray(port.energy_out_j + np.maximum(p, 0.0) * dt_s),
-        np.asarray(port.dissipated_j + np.asarray(friction_w) * dt_s),
-    )
-
-
 def figures(port_energy_j: Vec, margin_j: Vec, alpha_nms_per_rad: Vec) -> dict[str, Vec]:
     """A port's figures for the record: its net energy (J, the scheme's sign), the PC's margin and damping."""
     return {"port_energy_j": np.asarray(port_energy_j), "margin_j": margin_j, "alpha_nms_per_rad": alpha_nms_per_rad}
-
-
-def margin(port: PortEnergy, far_energy_in_j: Scalar) -> Vec:
-    """W(k) = E_in_far(k - D) + E_diss(k) - E_out(k): the energy this port may still give out (J)."""
-    return np.asarray(np.asarray(far_energy_in_j, dtype=float) + port.dissipated_j - port.energy_out_j)
 
 
 @dataclass(frozen=True)
@@ -107,36 +92,49 @@ class ArmModel:
     friction_nms_per_rad: float
 
 
-def controller(
+def tick(
+    port: PortEnergy,
+    power_to_robot_w: Scalar,
+    friction_w: Scalar,
+    far_energy_in_j: Scalar,
     tau0_nm: Scalar,
     own_damping_nms_per_rad: Scalar,
     dq_rad_s: Scalar,
     external_nm: Scalar,
-    margin_j: Scalar,
     dt_s: float,
     max_nms_per_rad: Scalar,
     arm: ArmModel,
-) -> Control:
-    """PC: capped damper alpha, then u clipped to {u : f(u) <= W} (module docstring), per scenario.
+) -> tuple[PortEnergy, Vec, Control]:
+    """One tick of a port, per scenario: the PO adds the last period's power (split by its sign) and
+    the friction credit, W(k) = E_in_far(k - D) + E_diss(k) - E_out(k) is the energy the port may
+    still give out, and the PC acts on tau0 (capped damper alpha, then u clipped to {u : f(u) <= W},
+    module docstring).  Returns the port's energies, W and the PC's action.
 
     Where no u meets f(u) <= W the discriminant is negative, both bounds are
     f's minimiser -q1 / (2 q2), and the clip returns it.
     """
-    inputs = (tau0_nm, own_damping_nms_per_rad, dq_rad_s, external_nm, margin_j, max_nms_per_rad,
-              arm.inertia_kgm2, arm.friction_nms_per_rad)  # fmt: skip
-    batch = np.size(dq_rad_s)
-    out = np.empty((2, batch))
-    _control(rows(inputs, batch), float(dt_s), out)
-    return Control(out[0], out[1])
+    signals = (
+        port.energy_in_j, port.energy_out_j, port.dissipated_j, power_to_robot_w, friction_w, far_energy_in_j,
+        tau0_nm, own_damping_nms_per_rad, dq_rad_s, external_nm, max_nms_per_rad, arm.inertia_kgm2,
+        arm.friction_nms_per_rad,
+    )  # fmt: skip
+    out = np.empty((6, np.size(dq_rad_s)))
+    _tick(rows(signals, out.shape[1]), float(dt_s), out)
+    return PortEnergy(out[0], out[1], out[2]), out[3], Control(out[4], out[5])
 
 
 @njit("void(f8[:, :], f8, f8[:, :])", cache=True)
-def _control(signals, dt_s, out):  # type: ignore[no-untyped-def]
-    """`controller` for each scenario b: out[:, b] = (u, alpha); signals = (tau0, own damping, v0, e0, W,
-    alpha cap, D^, c_f^), each (B,)."""
+def _tick(signals, dt_s, out):  # type: ignore[no-untyped-def]
+    """`tick` for each scenario b: signals[:, b] = (E_in, E_out, E_diss, P, friction power, E_in_far,
+    tau0, own damping, v0, e0, alpha cap, D^, c_f^); out[:, b] = (E_in, E_out, E_diss, W, u, alpha)."""
     for b in range(signals.shape[1]):
-        tau0, own, v, external = signals[0, b], signals[1, b], signals[2, b], signals[3, b]
-        w, cap, inertia, friction = signals[4, b], signals[5, b], signals[6, b], signals[7, b]
+        power = signals[3, b]
+        energy_in = signals[0, b] + np.maximum(-power, 0.0) * dt_s
+        energy_out = signals[1, b] + np.maximum(power, 0.0) * dt_s
+        dissipated = signals[2, b] + signals[4, b] * dt_s
+        w = signals[5, b] + dissipated - energy_out
+        tau0, own, v, external = signals[6, b], signals[7, b], signals[8, b], signals[9, b]
+        cap, inertia, friction = signals[10, b], signals[11, b], signals[12, b]
         v2dt = v * v * dt_s
         excess = tau0 * v * dt_s - w
         alpha = np.minimum(np.maximum(excess, 0.0) / np.maximum(v2dt, 1e-300), cap)
@@ -147,5 +145,12 @@ def _control(signals, dt_s, out):  # type: ignore[no-untyped-def]
         a, b_, v1e = 1.0 - c * g, -c * g * e, v + g * e
         q2, q1, q0 = a * g, a * v1e + b_ * g, b_ * v1e - w / dt_s
         root = math.sqrt(np.maximum(q1 * q1 - 4.0 * q2 * q0, 0.0))
-        out[0, b] = np.minimum(np.maximum(tau0 - alpha * v, (-q1 - root) / (2.0 * q2)), (-q1 + root) / (2.0 * q2))
-        out[1, b] = alpha
+        u = np.minimum(np.maximum(tau0 - alpha * v, (-q1 - root) / (2.0 * q2)), (-q1 + root) / (2.0 * q2))
+        out[0, b], out[1, b], out[2, b], out[3, b], out[4, b], out[5, b] = (
+            energy_in,
+            energy_out,
+            dissipated,
+            w,
+            u,
+            alpha,
+        )

@@ -56,11 +56,12 @@ def master_step(
     p: TDPAParams, st: TDPAState, m: Measurement, rx: PowerSlave, dt_s: float
 ) -> tuple[TDPAState, Actuation, PowerMaster]:
     """tau_mc = -tau_sc^dy - alpha_m q_m', alpha_m from W_m = E_in_s(k - D) - E_out_m(k)."""
-    port = passivity.observe(st.port, port_power(st, m), dt_s, p.friction_credit_nms_per_rad * m.dq_rad_s**2)
     tau0 = -np.asarray(rx.tau_fb_nm, dtype=float)
     g = gravity_compensation(p, m.q_rad)
-    w = passivity.margin(port, rx.energy_in_j)
-    pc = passivity.controller(tau0, 0.0, m.dq_rad_s, m.tau_nm, w, dt_s, p.max_damping_nms_per_rad, arm(p))
+    port, w, pc = passivity.tick(
+        st.port, port_power(st, m), p.friction_credit_nms_per_rad * m.dq_rad_s**2, rx.energy_in_j,
+        tau0, 0.0, m.dq_rad_s, m.tau_nm, dt_s, p.max_damping_nms_per_rad, arm(p),
+    )  # fmt: skip
     u, alpha = (pc.torque_nm, pc.alpha_nms_per_rad) if p.passivity_control else (tau0, 0.0 * w)
     tx = PowerMaster(m.seq, m.t_s, m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm, port.energy_in_j, port.energy_out_j)
     return TDPAState(port, w, alpha, st.a_nm, g), Actuation(u + g, alpha), tx
@@ -75,13 +76,14 @@ def slave_step(
     before the PC (the coupling's pull at the end velocity), so the master
     feels the coupling even while the slave's PC holds the slave back.
     """
-    port = passivity.observe(st.port, port_power(st, m), dt_s, p.friction_credit_nms_per_rad * m.dq_rad_s**2)
     g = gravity_compensation(p, m.q_rad)
     gains = PDParams(p.k1_nm_per_rad, p.k2_nms_per_rad)
     tau0 = np.asarray(pd.slave_torque(gains, m.q_rad, m.dq_rad_s, rx.q_rad, rx.dq_rad_s), dtype=float)
-    w = passivity.margin(port, rx.energy_in_j)
     k2 = p.k2_nms_per_rad
-    pc = passivity.controller(tau0, k2, m.dq_rad_s, m.tau_nm, w, dt_s, p.max_damping_nms_per_rad, arm(p))
+    port, w, pc = passivity.tick(
+        st.port, port_power(st, m), p.friction_credit_nms_per_rad * m.dq_rad_s**2, rx.energy_in_j,
+        tau0, k2, m.dq_rad_s, m.tau_nm, dt_s, p.max_damping_nms_per_rad, arm(p),
+    )  # fmt: skip
     u, alpha = (pc.torque_nm, pc.alpha_nms_per_rad) if p.passivity_control else (tau0, 0.0 * w)
     coupling = st.a_nm - p.k2_nms_per_rad * m.dq_rad_s  # eq. 4.2 over the last period, at its end velocity
     tx = PowerSlave(
