@@ -91,14 +91,16 @@ LiveRunDir = tuple[Path, float]  # the judged run's directory and the wall time 
 Judged = tuple[str, Path, float, Excuse]  # controller, the judged run, its wall time, why timing is not judged
 CONTROLLERS = ["aflc1", "aflcp"]  # aflcp: the power messages and the passivity layer
 TAIL_OPEN = {  # controller -> why its tail is a known miss (non-strict)
-    "aflcp": "open in issue 9 (tick budget): in the last CI run all three attempts had the one-way delay p99 "
-    "3.5-3.7 ms over the delay (bound 3 ms) with the node tick work at 240-280 us p50 on 2 vCPUs (aflcp's slave "
-    "still steps its PC and robust law in numpy); loss, order, the median and tracking held"
+    "aflcp": "open in issue 9 (tick budget): with aflcp's PC and robust law in numpy, the CI run of 2026-12-15 "
+    "had the one-way delay p99 3.5-3.7 ms over the delay (bound 3 ms) in all three attempts, at 240-280 us of "
+    "tick work; compiled (2026-12-21), the slave's tick work was 218 us and the p99 +1.8 to +2.4 ms in three "
+    "runs alone, XPASS in that day's full suite; kept until a CI run on the compiled port confirms it"
 }
 MEDIAN_OPEN = {  # controller -> why its median is a known miss (non-strict)
-    "aflcp": "open in issue 9 (tick budget): in two full-suite runs (2026-12-15) every attempt of aflcp "
-    "was disturbed and the judged one's delay median was 1.12 and 1.59 ms over the delay (bound 1 ms); alone, "
-    "0.76-0.95 ms; its slave's tick work is 290-310 us p50, the appendix-C AFLC's 200-240 us"
+    "aflcp": "open in issue 9 (tick budget): with aflcp's PC and robust law in numpy, two full-suite runs "
+    "(2026-12-15) had the judged delay median 1.12 and 1.59 ms over the delay (bound 1 ms); compiled "
+    "(2026-12-21), +0.32 to +0.67 ms in three runs alone, XPASS in that day's full suite; kept until a CI run "
+    "on the compiled port confirms it"
 }
 MEDIAN_TOL_MS = 1.0  # delay median bound, either side of the delay
 
