@@ -78,6 +78,9 @@ JSON_SCHEMAS: dict[str, dict[str, Any]] = {
 """JSON Schema of every schema name the recorder knows."""
 
 
+_PLAIN = (bool, int, float)
+
+
 def plain_state(values: Mapping[str, Any]) -> dict[str, float | int | bool]:
     """State values as plain Python scalars that msgpack packs (NumPy scalars unwrapped)."""
     out: dict[str, float | int | bool] = {}
@@ -87,10 +90,10 @@ def plain_state(values: Mapping[str, Any]) -> dict[str, float | int | bool]:
         if isinstance(value, np.ndarray):
             if value.size != 1:
                 raise ValueError(f"state value {key!r} holds {value.size} values; only scalars are recorded")
-            value = value.reshape(()).item()
+            value = value.item()
         elif isinstance(value, np.generic):
             value = value.item()
-        if isinstance(value, bool):
+        if type(value) in _PLAIN or isinstance(value, bool):  # plain already (checked by type first: cheaper)
             out[key] = value
         elif isinstance(value, Integral):
             out[key] = int(value)
