@@ -205,17 +205,6 @@ def _build_step(fp: FuzzyParams, batch: int, dt_s: float) -> Vec:
 _cached_step = lru_cache(maxsize=32)(_build_step)
 
 
-def _gains(p: AFLCParams, side: str) -> Vec:
-    """The kernels' gains: slave (Lambda, K_Ds, D^, C^, G^), master (Lambda, K_Dm, D^, C^, G^, M^bar,
-    B^bar, G^bar); built once per parameter values, read, never written."""
-    if side == "slave":
-        return np.array((p.lam, p.k_ds, p.d_hat, p.c_hat, p.g_hat))
-    return np.array((p.lam, p.k_dm, p.d_hat, p.c_hat, p.g_hat, p.m_hat_bar, p.b_hat_bar, p.g_hat_bar))
-
-
-_cached_gains = lru_cache(maxsize=32)(_gains)
-
-
 def _adapted(fp: FuzzyParams, before: Vec, after: Vec, xi: Vec, s: Vec, dt_s: float, flat: tuple) -> Vec:
     """The centres after the step: the kernels' appendix-C update, or the robust update of the old ones."""
     return fuzzy.robust_update(fp, before, xi, s, dt_s, flat) if fuzzy.is_robust(fp) else after
@@ -239,7 +228,7 @@ def slave_step(
     p: AFLCParams, st: AFLCState, m: Measurement, rx: MasterState, dt_s: float
 ) -> tuple[AFLCState, Actuation, SlaveState]:
     """Eq. 4.10 with adaptive law 4.11; tau_e is measured and cancelled."""
-    gains = built_once(_cached_gains, _gains, p, "slave")
+    gains = np.array((p.lam, p.k_ds, p.d_hat, p.c_hat, p.g_hat))
     own = (m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm)
     step = _appendix_c_step(p.fuzzy, st.theta.shape[0], dt_s)
     out, theta, xi = slave_law(gains, p.premises == "xs", p.fuzzy, st.theta, own, rx, step)
@@ -258,7 +247,7 @@ def master_step(
 ) -> tuple[AFLCState, Actuation, MasterState]:
     """Eq. 4.12 with laws 4.13-4.14, and the precaution switch of 5.4."""
     batch = st.theta.shape[0]
-    gains = built_once(_cached_gains, _gains, p, "master")
+    gains = np.array((p.lam, p.k_dm, p.d_hat, p.c_hat, p.g_hat, p.m_hat_bar, p.b_hat_bar, p.g_hat_bar))
     far_signals = (rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2, rx.tau_fb_nm, rx.contact)
     signals = rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2, *far_signals), batch)
     own, far = signals[:3], signals[3:]
