@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from common import plant
+from common import environment, plant
 from common.params import EnvParams, PlantParams
 
 DT = 1e-3
@@ -91,5 +91,37 @@ def test_compiled_step_is_the_implicit_euler_of_b30_written_out():
         s = plant.step(PlantParams(), s, np.array([torque]), 0.4, DT, 1, wall)
         q, v = _implicit_euler(q, v, torque, 0.4, 18.0, DT)
     assert q > 0.1  # the run reached the wall
+    assert s.q_rad[0] == pytest.approx(q, rel=1e-12)
+    assert s.dq_rad_s[0] == pytest.approx(v, rel=1e-9, abs=1e-12)
+
+
+def _one(x: object) -> float:
+    return float(np.asarray(x, dtype=float).reshape(-1)[0])
+
+
+def _model_step(p: PlantParams, env: EnvParams, q: float, v: float, torque: float, damping: float, t: float):
+    """One implicit step from the model's own functions (B.30 with the unknowns): inertia, gravity, friction
+    and the wall as `plant` and `environment` state them, the dry friction set-valued at rest."""
+    at_q, at_v = np.array([q]), np.array([v])
+    d, k_a = _one(plant.inertia(p, t)), _one(plant.actuator_gain(p))
+    wall, c_wall = _one(environment.torque(env, at_q, at_v)), _one(environment.damping(env, at_q))
+    rhs = d * v / DT + k_a * torque + k_a * damping * v + wall + c_wall * v + _one(plant.gravity_torque(p, at_q, t))
+    den = d / DT + k_a * damping + c_wall + _one(plant.viscous_nms_per_rad(p))
+    slide = abs(rhs) - _one(plant.dry_friction_limit_nm(p, at_v))
+    v1 = math.copysign(slide, rhs) / den if slide > 0.0 else 0.0
+    return q + DT * v1, v1
+
+
+def test_compiled_step_integrates_the_model_functions_with_every_unknown():
+    """The integrator's inline physics is the model the rest of the project reads (learning, energy):
+    a payload picked up mid-run, Stribeck friction, an actuator gain and a damped wall give the same state."""
+    arm = PlantParams(payload_kg=0.05, payload_time_s=0.5, coulomb_nm=0.02, stribeck_nm=0.01, actuator_gain=0.9)
+    wall = EnvParams(stiffness_nm_per_rad=1.8, damping_nms_per_rad=0.05)
+    s, q, v = plant.initial_state(1), 0.0, 0.0
+    for k in range(2000):
+        torque = 0.35 + 0.2 * math.sin(k * 5e-3)
+        s = plant.step(arm, s, np.array([torque]), 0.4, DT, 1, wall)
+        q, v = _model_step(arm, wall, q, v, torque, 0.4, k * DT)
+    assert q > 0.1  # the run reached the wall, payload on
     assert s.q_rad[0] == pytest.approx(q, rel=1e-12)
     assert s.dq_rad_s[0] == pytest.approx(v, rel=1e-9, abs=1e-12)
