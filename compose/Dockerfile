@@ -26,7 +26,7 @@ ENV PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PIP_NO_CACHE_DIR=1 \
     MPLCONFIGDIR=/tmp/matplotlib \
-    NUMBA_CACHE_DIR=/tmp/numba \
+    NUMBA_CACHE_DIR=/opt/teleop/numba-cache \
     PATH=/opt/teleop/bin:$PATH
 
 COPY .wheels /tmp/wheels
@@ -34,7 +34,11 @@ RUN python3 -m venv /opt/teleop \
     && if [ "$OFFLINE" = 1 ]; then index="--no-index"; else index=""; fi \
     && /opt/teleop/bin/pip install $index --find-links /tmp/wheels teleop-aflc \
     && rm -rf /tmp/wheels \
-    && /opt/teleop/bin/teleop --help >/dev/null
+    && /opt/teleop/bin/teleop --help >/dev/null \
+    && /opt/teleop/bin/python -c "import master_node.node, slave_node.node" \
+    && chmod -R a+rwX /opt/teleop/numba-cache
+# The compiled kernels are cached in the image (the import above compiles them once), so a container
+# does not compile at its start; the cache stays writable for a user other than root.
 
 WORKDIR /runs
 ENTRYPOINT ["teleop"]
