@@ -90,6 +90,18 @@ def _scenario(lam, q, dq, ddq, q_d, dq_d, ddq_d, master, xs, centres, inv_sigma,
     return s, dq_r, ddq_r, f
 
 
+@njit("f8(f8, f8, f8, f8, f8)", cache=True)
+def _model(d_hat, c_hat, g_hat, dq_r, ddq_r):  # type: ignore[no-untyped-def]
+    """The model term D^ q_r'' + C^ q_r' + G^ of eqs. 4.10 and 4.12 (0 when every estimate is)."""
+    return 0.0 if d_hat == 0.0 and c_hat == 0.0 and g_hat == 0.0 else d_hat * ddq_r + c_hat * dq_r + g_hat
+
+
+@njit("f8(f8, f8, f8, f8, f8, f8, f8, f8, f8)", cache=True)
+def eq_4_10(d_hat, c_hat, g_hat, k_d, s, dq_r, ddq_r, f, tau_e):  # type: ignore[no-untyped-def]
+    """Eq. 4.10 for one scenario: tau_sc = D^ q_r'' + C^ q_r' + G^ - tau_e - K_Ds s + F^."""
+    return _model(d_hat, c_hat, g_hat, dq_r, ddq_r) - tau_e - k_d * s + f
+
+
 @njit(
     "void(f8, f8[:, :], f8[:, :], b1, b1, f8[:], f8, f8, i8[:], i8[:], f8[:, :, :], f8[:, :], f8[:, :, :], f8[:])",
     cache=True,
@@ -117,8 +129,7 @@ def _slave_law(gains, own, far, xs, centres, inv_sigma, scale, first, second, th
             lam, own[0, b], own[1, b], own[2, b], far[0, b], far[1, b], far[2, b], False, xs,
             centres, inv_sigma, scale, first, second, theta[b], xi[b],
         )  # fmt: skip
-        model = 0.0 if d_hat == 0.0 and c_hat == 0.0 and g_hat == 0.0 else d_hat * ddq_r + c_hat * dq_r + g_hat
-        out[0, b], out[1, b], out[2, b] = model - own[3, b] - k_d * s + f, s, f
+        out[0, b], out[1, b], out[2, b] = eq_4_10(d_hat, c_hat, g_hat, k_d, s, dq_r, ddq_r, f, own[3, b]), s, f
         fuzzy.descend(theta[b], xi[b], step[b] * s)
 
 
@@ -142,7 +153,7 @@ def _master_law(  # type: ignore[no-untyped-def]
             lam, q, dq, ddq, far[0, b], far[1, b], far[2, b], True, xs,
             centres, inv_sigma, scale, first, second, theta[b], xi[b],
         )  # fmt: skip
-        model = 0.0 if d_hat == 0.0 and c_hat == 0.0 and g_hat == 0.0 else d_hat * ddq_r + c_hat * dq_r + g_hat
+        model = _model(d_hat, c_hat, g_hat, dq_r, ddq_r)
         impedance = 0.0 if m_bar == 0.0 and b_bar == 0.0 and g_bar == 0.0 else m_bar * ddq + b_bar * dq + g_bar
         base = model + far[3, b] - impedance - k_d * s
         gate = not precaution or far[4, b] != 0.0

@@ -30,15 +30,18 @@ initial stored energy), without which an arm at rest could never start.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
 from common.controllers import aflc, fuzzy, passivity, robust_adapt
 from common.controllers.base import Actuation, Measurement, zeros
 from common.controllers.passivity import PortEnergy
 from common.messages import PowerMaster, PowerSlave
-from common.params import AFLCPParams, Vec
+from common.params import AFLCPParams, Vec, built_once, rows
 
 SLAVE_BLOCKS = 3  # appendix C: (q, q'), (q', q''), (q_r', q_r'')
 
@@ -102,23 +105,67 @@ def slave_step(
     p: AFLCPParams, st: SlaveState, m: Measurement, rx: PowerMaster, dt_s: float
 ) -> tuple[SlaveState, Actuation, PowerSlave]:
     """Eq. 4.10 (appendix-C premises) under the slave port's PC; the robust law updates theta."""
-    credit = p.slave_friction_credit_nms_per_rad * m.dq_rad_s**2
-    gains = np.array((p.lam, p.k_ds, p.d_hat, p.c_hat, 0.0))  # G^ is held locally, outside the port
-    own = (m.q_rad, m.dq_rad_s, m.ddq_rad_s2, p.tau_e_cancel * m.tau_nm)
-    law, _, xi = aflc.slave_law(gains, False, p.fuzzy, st.theta, own, rx, 0.0)
-    tau0, s, f_hat = law
-    port, w, pc = passivity.tick(
-        st.port, (m.tau_act_nm - st.local_nm) * m.dq_rad_s, credit, np.asarray(rx.energy_in_j) + p.initial_energy_j,
-        tau0, p.k_ds, m.dq_rad_s, m.tau_nm, dt_s, p.max_damping_nms_per_rad, arm(p),
+    batch = st.theta.shape[0]
+    signals = rows(
+        (m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm, rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2, m.tau_act_nm,
+         st.local_nm, st.port.energy_in_j, st.port.energy_out_j, st.port.dissipated_j, rx.energy_in_j),
+        batch,
     )  # fmt: skip
-    g = weight(p, m.q_rad)
-    theta = robust_adapt.update(p.robust, st.theta, xi, s, fuzzy.adaptation_rate(p.fuzzy), dt_s)
-    nxt = SlaveState(port, w, pc.alpha_nms_per_rad, g, theta, s, f_hat)
+    theta, xi, out = np.empty(st.theta.shape), np.empty(st.theta.shape), np.empty((9, batch))
+    _slave(
+        np.array((p.lam, p.k_ds, p.d_hat, p.c_hat)), signals, built_once(_cached_constants, _constants, p, batch),
+        robust_adapt.leaks(p.robust), p.robust.modification == "e", *fuzzy.sets_of(p.fuzzy).args,
+        np.ascontiguousarray(st.theta, dtype=float), xi, theta, float(dt_s), out,
+    )  # fmt: skip
+    port = PortEnergy(out[0], out[1], out[2])
+    nxt = SlaveState(port, out[3], out[5], out[6], theta, out[7], out[8])
     tx = PowerSlave(
         m.seq, m.t_s, m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm, m.tau_nm, m.contact,
         port.energy_in_j, port.energy_out_j,
     )  # fmt: skip
-    return nxt, Actuation(pc.torque_nm + g, p.k_ds + pc.alpha_nms_per_rad), tx
+    return nxt, Actuation(out[4] + out[6], p.k_ds + out[5]), tx
+
+
+def _constants(p: AFLCPParams, batch: int) -> Vec:
+    """The slave kernel's per-scenario parameters (built once per parameter values): friction credit c^,
+    c_e, E0, alpha cap, D^ and c_f^ of the PC, the robust law's delta, sigma, theta_max and rate, g^."""
+    rp = p.robust
+    values = (p.slave_friction_credit_nms_per_rad, p.tau_e_cancel, p.initial_energy_j, p.max_damping_nms_per_rad,
+              p.d_hat, p.friction_hat_nms_per_rad, rp.dead_zone, rp.sigma, rp.theta_max_nm,
+              fuzzy.adaptation_rate(p.fuzzy), p.g_hat_nm)  # fmt: skip
+    return rows(values, batch)
+
+
+_cached_constants = lru_cache(maxsize=16)(_constants)
+
+
+@njit(
+    "void(f8[:], f8[:, :], f8[:, :], b1, b1, f8[:], f8, f8, i8[:], i8[:], f8[:, :, :], f8[:, :, :], f8[:, :, :], f8,"
+    " f8[:, :])",
+    cache=True,
+)
+def _slave(gains, signals, constants, leak_on, e_mod, centres, inv_sigma, scale, first, second, theta, xi, after,
+           dt_s, out):  # type: ignore[no-untyped-def]  # fmt: skip
+    """`slave_step` per scenario b: the errors and F^ (`aflc._scenario`), tau0 of eq. 4.10 without G^,
+    the port (`passivity.port_one`), the weight g^ cos q, and the robust law into `after`.
+    gains = (Lambda, K_Ds, D^, C^); signals[:, b] = (q, q', q'', tau_e, q_d, q_d', q_d'', the torque
+    applied, the local part of it, the port's E_in, E_out, E_diss, the master's E_in); constants as
+    `_constants`; out[:, b] = (E_in, E_out, E_diss, W, u, alpha, the weight, s, F^)."""
+    lam, k_ds, d_hat, c_hat = gains[0], gains[1], gains[2], gains[3]
+    for b in range(signals.shape[1]):
+        x, c = signals[:, b], constants[:, b]
+        q, dq = x[0], x[1]
+        s, dq_r, ddq_r, f = aflc._scenario(
+            lam, q, dq, x[2], x[4], x[5], x[6], False, False, centres, inv_sigma, scale, first, second, theta[b], xi[b]
+        )
+        tau0 = aflc.eq_4_10(d_hat, c_hat, 0.0, k_ds, s, dq_r, ddq_r, f, c[1] * x[3])
+        port = passivity.port_one(
+            x[9], x[10], x[11], (x[7] - x[8]) * dq, c[0] * dq**2, x[12] + c[2], tau0, k_ds, dq, x[3], c[3], c[4], c[5],
+            dt_s,
+        )  # fmt: skip
+        out[0, b], out[1, b], out[2, b], out[3, b], out[4, b], out[5, b] = port
+        out[6, b], out[7, b], out[8, b] = c[10] * math.cos(q), s, f
+        robust_adapt.update_one(c[6], c[7], c[8], c[9], leak_on, e_mod, theta[b], xi[b], s, dt_s, after[b])
 
 
 def master_internals(st: MasterState) -> dict[str, Vec]:

@@ -123,34 +123,37 @@ def tick(
     return PortEnergy(out[0], out[1], out[2]), out[3], Control(out[4], out[5])
 
 
+PORT = "UniTuple(f8, 6)(" + ", ".join(["f8"] * 14) + ")"
+
+
+@njit(PORT, cache=True)
+def port_one(energy_in, energy_out, dissipated, power, friction_w, far_energy_in, tau0, own, v, external, cap,
+             inertia, friction, dt_s):  # type: ignore[no-untyped-def]  # fmt: skip
+    """`tick` for one scenario: (E_in, E_out, E_diss, W, u, alpha) after the period's power P, the friction
+    power credited, the far side's E_in, tau0, the law's own damping, v0, e0, the alpha cap, D^ and c_f^."""
+    energy_in = energy_in + np.maximum(-power, 0.0) * dt_s
+    energy_out = energy_out + np.maximum(power, 0.0) * dt_s
+    dissipated = dissipated + friction_w * dt_s
+    w = far_energy_in + dissipated - energy_out
+    v2dt = v * v * dt_s
+    excess = tau0 * v * dt_s - w
+    alpha = np.minimum(np.maximum(excess, 0.0) / np.maximum(v2dt, 1e-300), cap)
+    c = own + alpha
+    g = dt_s / (inertia + (c + friction) * dt_s)
+    e = external - friction * v
+    # f(u) / dt = (a u + b)(g u + v1e) with a = 1 - c g, b = -c g e, v1e = v0 + g e
+    a, b_, v1e = 1.0 - c * g, -c * g * e, v + g * e
+    q2, q1, q0 = a * g, a * v1e + b_ * g, b_ * v1e - w / dt_s
+    root = math.sqrt(np.maximum(q1 * q1 - 4.0 * q2 * q0, 0.0))
+    u = np.minimum(np.maximum(tau0 - alpha * v, (-q1 - root) / (2.0 * q2)), (-q1 + root) / (2.0 * q2))
+    return energy_in, energy_out, dissipated, w, u, alpha
+
+
 @njit("void(f8[:, :], f8, f8[:, :])", cache=True)
 def _tick(signals, dt_s, out):  # type: ignore[no-untyped-def]
-    """`tick` for each scenario b: signals[:, b] = (E_in, E_out, E_diss, P, friction power, E_in_far,
-    tau0, own damping, v0, e0, alpha cap, D^, c_f^); out[:, b] = (E_in, E_out, E_diss, W, u, alpha)."""
+    """`tick` for each scenario b: signals[:, b] = `port_one`'s arguments but dt; out[:, b] its results."""
     for b in range(signals.shape[1]):
-        power = signals[3, b]
-        energy_in = signals[0, b] + np.maximum(-power, 0.0) * dt_s
-        energy_out = signals[1, b] + np.maximum(power, 0.0) * dt_s
-        dissipated = signals[2, b] + signals[4, b] * dt_s
-        w = signals[5, b] + dissipated - energy_out
-        tau0, own, v, external = signals[6, b], signals[7, b], signals[8, b], signals[9, b]
-        cap, inertia, friction = signals[10, b], signals[11, b], signals[12, b]
-        v2dt = v * v * dt_s
-        excess = tau0 * v * dt_s - w
-        alpha = np.minimum(np.maximum(excess, 0.0) / np.maximum(v2dt, 1e-300), cap)
-        c = own + alpha
-        g = dt_s / (inertia + (c + friction) * dt_s)
-        e = external - friction * v
-        # f(u) / dt = (a u + b)(g u + v1e) with a = 1 - c g, b = -c g e, v1e = v0 + g e
-        a, b_, v1e = 1.0 - c * g, -c * g * e, v + g * e
-        q2, q1, q0 = a * g, a * v1e + b_ * g, b_ * v1e - w / dt_s
-        root = math.sqrt(np.maximum(q1 * q1 - 4.0 * q2 * q0, 0.0))
-        u = np.minimum(np.maximum(tau0 - alpha * v, (-q1 - root) / (2.0 * q2)), (-q1 + root) / (2.0 * q2))
-        out[0, b], out[1, b], out[2, b], out[3, b], out[4, b], out[5, b] = (
-            energy_in,
-            energy_out,
-            dissipated,
-            w,
-            u,
-            alpha,
+        x = signals[:, b]
+        out[0, b], out[1, b], out[2, b], out[3, b], out[4, b], out[5, b] = port_one(
+            x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11], x[12], dt_s
         )

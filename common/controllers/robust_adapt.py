@@ -33,6 +33,11 @@ def _positive(x: Scalar) -> bool:
     return x > 0.0 if isinstance(x, float | int) else bool(np.any(np.asarray(x) > 0.0))
 
 
+def leaks(rp: RobustAdaptParams) -> bool:
+    """Whether the leakage term applies (some sigma > 0): `update_one`'s `leak_on`."""
+    return _positive(rp.sigma)
+
+
 def update(rp: RobustAdaptParams, theta: Vec, xi: Vec, s: Vec, rate: Scalar, dt_s: float) -> Vec:
     """One step of theta' = Proj(-r (s_D xi + leak)) (module docstring); theta (B, blocks, rules).
     Every field of `rp` and the rate may hold one value per scenario of the batch.
@@ -41,27 +46,32 @@ def update(rp: RobustAdaptParams, theta: Vec, xi: Vec, s: Vec, rate: Scalar, dt_
     batch = theta.shape[0]
     out = np.empty(theta.shape)
     _update(
-        rows((rp.dead_zone, rp.sigma, rp.theta_max_nm, rate), batch), _positive(rp.sigma), rp.modification == "e",
+        rows((rp.dead_zone, rp.sigma, rp.theta_max_nm, rate), batch), leaks(rp), rp.modification == "e",
         theta, np.ascontiguousarray(xi, dtype=float), np.ascontiguousarray(s, dtype=float), float(dt_s), out,
     )  # fmt: skip
     return out
 
 
+@njit("void(f8, f8, f8, f8, b1, b1, f8[:, :], f8[:, :], f8, f8, f8[:, :])", cache=True)
+def update_one(delta, sigma, bound, rate, leak_on, e_mod, theta, xi, s, dt_s, out):  # type: ignore[no-untyped-def]
+    """`update` for one scenario: theta, xi and out (blocks, rules); the leakage applies when `leak_on`
+    (some sigma > 0), e-modification when `e_mod`; the clip to +-theta_max leaves a centre as it is
+    for an infinite bound."""
+    s_d = s
+    if delta > 0.0:
+        s_d = math.copysign(1.0, s) * np.maximum(abs(s) - delta, 0.0) if s != 0.0 else 0.0 * s
+    gain = sigma * abs(s) if e_mod else sigma
+    step = dt_s * rate
+    for k in range(theta.shape[0]):
+        for r in range(theta.shape[1]):
+            leak = gain * theta[k, r] if leak_on else 0.0
+            moved = theta[k, r] - step * (s_d * xi[k, r] + leak)
+            out[k, r] = np.minimum(np.maximum(moved, -bound), bound)
+
+
 @njit("void(f8[:, :], b1, b1, f8[:, :, :], f8[:, :, :], f8[:], f8, f8[:, :, :])", cache=True)
 def _update(params, leak_on, e_mod, theta, xi, s, dt_s, out):  # type: ignore[no-untyped-def]
-    """`update` per scenario b and centre: params[:, b] = (delta, sigma, theta_max, r); the leakage
-    applies when `leak_on` (some sigma > 0), e-modification when `e_mod`; the clip to +-theta_max
-    leaves a centre as it is for an infinite bound."""
+    """`update` per scenario b: params[:, b] = (delta, sigma, theta_max, r)."""
     for b in range(theta.shape[0]):
-        delta, sigma, bound, rate = params[0, b], params[1, b], params[2, b], params[3, b]
-        s_b = s[b]
-        s_d = s_b
-        if delta > 0.0:
-            s_d = math.copysign(1.0, s_b) * np.maximum(abs(s_b) - delta, 0.0) if s_b != 0.0 else 0.0 * s_b
-        gain = sigma * abs(s_b) if e_mod else sigma
-        step = dt_s * rate
-        for k in range(theta.shape[1]):
-            for r in range(theta.shape[2]):
-                leak = gain * theta[b, k, r] if leak_on else 0.0
-                moved = theta[b, k, r] - step * (s_d * xi[b, k, r] + leak)
-                out[b, k, r] = np.minimum(np.maximum(moved, -bound), bound)
+        update_one(params[0, b], params[1, b], params[2, b], params[3, b], leak_on, e_mod, theta[b], xi[b], s[b],
+                   dt_s, out[b])  # fmt: skip
