@@ -105,21 +105,9 @@ def dry_friction_limit_nm(p: Arm, dq_rad_s: Vec) -> Vec | float:
     return total
 
 
-def friction_torque(p: Arm, dq_rad_s: Vec) -> Vec:
-    """Friction torque on a moving arm, -c q' - sign(q') F(q') (zero dry part at rest, where it is
-    whatever holds the arm, up to F_s)."""
-    return np.asarray(-viscous_nms_per_rad(p) * dq_rad_s - np.sign(dq_rad_s) * dry_friction_limit_nm(p, dq_rad_s))
-
-
 def actuator_gain(p: Arm) -> Vec | float:
     """Torque applied per torque commanded (1 for the thesis's arm); the first arm's actuator drives."""
     return arms(p)[0].actuator_gain
-
-
-def acceleration(p: Arm, q_rad: Vec, dq_rad_s: Vec, torque_nm: Vec, t_s: float = 0.0) -> Vec:
-    """q'' = (k_a tau - c q' - sign(q') F(q') + G(q)) / D (eq. B.30 with the unknowns), all torques in tau."""
-    drive = actuator_gain(p) * torque_nm
-    return np.asarray((drive + friction_torque(p, dq_rad_s) + gravity_torque(p, q_rad, t_s)) / inertia(p, t_s))
 
 
 def potential_energy(p: Arm, q_rad: Vec, t_s: float = 0.0) -> Vec:

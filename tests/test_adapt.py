@@ -56,7 +56,9 @@ def test_adaptive_block_converges_to_a_known_model_error_at_the_rate_its_law_pre
     negligible at these rates), s = q' + Lambda q: a linear pair whose solution F^ must follow."""
     fp = FuzzyParams(update_period_s=0.1)  # r = 1 / (Gamma h) = 0.1 1/s
     f_hat, target = _slave_holding(fp, 0.05, 12.0)
-    _, xi, _ = aflc.terms(2.0, fp, False, fuzzy.initial_theta(fp, 1, 3), _rest(), prior_master(1), master=False)
+    rest, gains = _rest(), np.array((2.0, 2.0, 0.0, 0.0, 0.0))  # Lambda = 2; xi does not depend on the gains
+    own = (rest.q_rad, rest.dq_rad_s, rest.ddq_rad_s2, rest.tau_nm)
+    _, _, xi = aflc.slave_law(gains, False, fp, fuzzy.initial_theta(fp, 1, 3), own, prior_master(1), np.zeros(1))
     kappa = fuzzy.adaptation_rate(fp) * float((xi**2).sum())
     k_d, c, lam = 2.0, 0.15, 2.0
     a = np.array([[-k_d * lam, 1.0], [-kappa * lam * c, -kappa]]) / (k_d + c)

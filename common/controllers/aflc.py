@@ -31,7 +31,7 @@ from numba import njit
 
 from common.controllers import fuzzy
 from common.controllers.base import Actuation, Measurement
-from common.messages import MasterState, PowerMaster, SlaveState
+from common.messages import MasterState, SlaveState
 from common.params import AFLCParams, FuzzyParams, Scalar, Vec, built_once, rows
 
 BLOCKS = {"appendix_c": (3, 5), "xs": (5, 8)}  # (slave, master) blocks per premise reading
@@ -43,23 +43,11 @@ ACCELERATION_PREMISES = {
 }
 
 
-Kinematic = MasterState | SlaveState | PowerMaster  # a far side's q, q', q''
-
-
 @dataclass(frozen=True)
 class AFLCState:
     theta: Vec  # (B, blocks, 25) output centres
     s: Vec  # sliding variable of the last tick (for the record)
     fuzzy_nm: Vec  # fuzzy output of the last tick as applied (N m)
-
-
-@dataclass(frozen=True)
-class Errors:
-    """Tracking errors of eqs. 3.7-3.13 against the delayed far side."""
-
-    s: Vec
-    dq_r: Vec
-    ddq_r: Vec
 
 
 SCENARIO = "UniTuple(f8, 4)(f8, f8, f8, f8, f8, f8, f8, b1, b1, f8[:], f8, f8, i8[:], i8[:], f8[:, :], f8[:, :])"
@@ -100,20 +88,6 @@ def _model(d_hat, c_hat, g_hat, dq_r, ddq_r):  # type: ignore[no-untyped-def]
 def eq_4_10(d_hat, c_hat, g_hat, k_d, s, dq_r, ddq_r, f, tau_e):  # type: ignore[no-untyped-def]
     """Eq. 4.10 for one scenario: tau_sc = D^ q_r'' + C^ q_r' + G^ - tau_e - K_Ds s + F^."""
     return _model(d_hat, c_hat, g_hat, dq_r, ddq_r) - tau_e - k_d * s + f
-
-
-@njit(
-    "void(f8, f8[:, :], f8[:, :], b1, b1, f8[:], f8, f8, i8[:], i8[:], f8[:, :, :], f8[:, :], f8[:, :, :], f8[:])",
-    cache=True,
-)
-def _terms(lam, own, far, master, xs, centres, inv_sigma, scale, first, second, theta, err, xi, f):  # type: ignore[no-untyped-def]
-    """`_scenario` over the batch: err = (s, q_r', q_r''), xi and f written.  own = (q, q', q''),
-    far = (q_d, q_d', q_d''), each (3, B)."""
-    for b in range(own.shape[1]):
-        err[0, b], err[1, b], err[2, b], f[b] = _scenario(
-            lam, own[0, b], own[1, b], own[2, b], far[0, b], far[1, b], far[2, b], master, xs,
-            centres, inv_sigma, scale, first, second, theta[b], xi[b],
-        )  # fmt: skip
 
 
 @njit(
@@ -166,19 +140,6 @@ def _master_law(  # type: ignore[no-untyped-def]
         fuzzy.descend(theta[b], xi[b], step[b] * s)
 
 
-def terms(
-    lam: float, fp: FuzzyParams, xs: bool, theta: Vec, m: Measurement, rx: Kinematic, master: bool
-) -> tuple[Errors, Vec, Vec]:
-    """The errors against the delayed far side (eqs. 3.7-3.13), the basis xi (B, blocks, 25) and
-    the fuzzy output F^ (B,) at the premises of the module docstring ("xs" if `xs`)."""
-    batch = theta.shape[0]
-    signals = rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2, rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2), batch)
-    own, far = signals[:3], signals[3:]
-    err, xi, f = np.empty((3, batch)), np.empty(theta.shape), np.empty(batch)
-    _terms(lam, own, far, master, xs, *fuzzy.sets_of(fp).args, np.asarray(theta, dtype=float), err, xi, f)
-    return Errors(err[0], err[1], err[2]), xi, f
-
-
 def theta_norm(st: AFLCState) -> Vec:
     """Euclidean norm of all adaptive parameters per scenario, for the record."""
     norms = np.empty(st.theta.shape[0])
@@ -222,16 +183,15 @@ def _adapted(fp: FuzzyParams, before: Vec, after: Vec, xi: Vec, s: Vec, dt_s: fl
 
 
 def slave_law(
-    gains: Vec, xs: bool, fp: FuzzyParams, theta: Vec, own: tuple[Scalar, ...], rx: Kinematic, step: Scalar
+    gains: Vec, xs: bool, fp: FuzzyParams, theta: Vec, own: tuple[Scalar, ...], rx: MasterState, step: Vec
 ) -> tuple[Vec, Vec, Vec]:
     """Eq. 4.10 over the batch: rows (tau_sc, s, F^), the centres after appendix C's update by `step`
-    (dt r, 0 for none; in a copy), and the basis xi.  gains = (Lambda, K_Ds, D^, C^, G^); own =
-    (q, q', q'', tau_e) per scenario; rx the delayed master."""
+    (dt r per scenario, 0 for none; in a copy), and the basis xi.  gains = (Lambda, K_Ds, D^, C^, G^);
+    own = (q, q', q'', tau_e) per scenario; rx the delayed master."""
     batch = theta.shape[0]
     signals = rows((*own, rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2), batch)
     after, xi, out = np.array(theta, dtype=float), np.empty(theta.shape), np.empty((3, batch))
-    steps = step if isinstance(step, np.ndarray) else np.full(batch, float(step))
-    _slave_law(gains, signals[:4], signals[4:], xs, *fuzzy.sets_of(fp).args, after, xi, steps, out)
+    _slave_law(gains, signals[:4], signals[4:], xs, *fuzzy.sets_of(fp).args, after, xi, step, out)
     return out, after, xi
 
 

@@ -28,14 +28,10 @@ from numba import njit
 from common.params import RobustAdaptParams, Scalar, Vec, rows
 
 
-def _positive(x: Scalar) -> bool:
-    """True if a parameter (one value, or one per scenario) is positive anywhere."""
-    return x > 0.0 if isinstance(x, float | int) else bool(np.any(np.asarray(x) > 0.0))
-
-
 def leaks(rp: RobustAdaptParams) -> bool:
-    """Whether the leakage term applies (some sigma > 0): `update_one`'s `leak_on`."""
-    return _positive(rp.sigma)
+    """Whether the leakage term applies, some sigma > 0 (one value, or one per scenario): `update_one`'s `leak_on`."""
+    sigma = rp.sigma
+    return sigma > 0.0 if isinstance(sigma, float | int) else bool(np.any(np.asarray(sigma) > 0.0))
 
 
 def update(rp: RobustAdaptParams, theta: Vec, xi: Vec, s: Vec, rate: Scalar, dt_s: float) -> Vec:
