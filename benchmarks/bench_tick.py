@@ -100,14 +100,15 @@ def one_round(
     clock = time.perf_counter_ns
     writer = Recorder(out / f"{role}-writer.mcap", compression="lz4")
     timer = LoopTimer(1e-3, start_ns=time.monotonic_ns() + 10_000_000, spin_s=spin_s) if paced else None
-    delivered = b""
+    pending: bytes | None = None
     with np.errstate(all="ignore"):
         for k in range(ticks + 1):
             # The peer's tick (what this side receives next) runs after this side's, as another process's would.
             peer_out = tick.control(peer, peer_state, k, k * 1e-3, tick.prior(peer, 1))
             peer_state = tick.advance(peer, peer_out.state, peer_out.actuation)
-            if k == 0:
-                delivered = encode(dataclasses.replace(peer_out.outgoing, seq=k, t_send_s=time.time()))  # type: ignore[type-var]
+            delivered = pending
+            pending = encode(dataclasses.replace(peer_out.outgoing, seq=k, t_send_s=time.time()))  # type: ignore[type-var]
+            if delivered is None:
                 continue
             if timer is not None:
                 timer.wait_next()
@@ -145,7 +146,6 @@ def one_round(
                                ("plant", t8 - t7), ("tick", t8 - t2), ("zenoh_put", t9p - t8),
                                ("writer", t9 - t9p)):  # fmt: skip
                 total[name] += took
-            delivered = encode(dataclasses.replace(peer_out.outgoing, seq=k, t_send_s=time.time()))  # type: ignore[type-var]
     recorder.idle.set()
     sender.close()
     recorder.close()

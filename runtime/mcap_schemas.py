@@ -93,7 +93,7 @@ def plain_state(values: Mapping[str, Any]) -> dict[str, float | int | bool]:
             value = value.item()
         elif isinstance(value, np.generic):
             value = value.item()
-        if type(value) in _PLAIN or isinstance(value, bool):  # plain already (checked by type first: cheaper)
+        if type(value) in _PLAIN:  # plain already (an exact type test is cheaper than the ABCs below)
             out[key] = value
         elif isinstance(value, Integral):
             out[key] = int(value)

@@ -276,7 +276,8 @@ def run_flooded(out: Path) -> tuple[subprocess.CompletedProcess[str], dict[str, 
     reason="open in issue 10: a flood near its aimed 10x rate still slows the nodes: with the compiled AFLC "
     "(2026-12-21, alone) floods that reached 1,680 and 2,395 messages/s left 1.9 and 2.8 % of the ticks missed and "
     "the tracking within its tolerance; 3,251/s left 5.7 % missed and position rms 0.0862 rad against the "
-    "simulator's 0.0302, 8,503/s 13.9 % missed; zero loss and the per-reason counts held in every run",
+    "simulator's 0.0302, 8,503/s 13.9 % missed; with the plant and the port compiled too, 4,025/s and 5,848/s "
+    "left 5.9 and 5.6 % missed; zero loss and the per-reason counts held in every run",
 )
 def test_a_flood_of_bad_messages_is_dropped_counted_and_changes_nothing(
     tmp_path: Path, request: pytest.FixtureRequest
