@@ -51,7 +51,7 @@ def run(mode: str, sleep_ms: float, duration_s: float, out: Path, key: str | Non
     port = free_port()
     session = f"obs{port}"
     cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", repr(duration_s), "--out", str(out)]
-    cmd += ["--port", str(port), "--session", session, "--quiet"]
+    cmd += ["--port", str(port), "--session", session, "--quiet", "--insecure"]  # an anonymous observer
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     obs = Observer(mode, sleep_ms / 1e3)
     zs = None

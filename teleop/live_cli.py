@@ -103,6 +103,23 @@ def _check_up(args: argparse.Namespace) -> None:
             raise TeleopError(f"--port {args.port}: {exc} (another run's relay?)") from None
 
 
+SECURE_DIR = "secure"  # under --out: the credentials and configs of a secured `teleop up` (its default)
+
+
+def secure_run(directory: Path, session: str, control_key: str | None) -> dict[str, Path]:
+    """`channel.security.init` for one run: fresh passwords, the configs, and the e-stop key
+    (the user's --control-key if given)."""
+    from channel import security
+
+    try:
+        paths = security.init(directory, session)
+    except OSError as exc:
+        raise TeleopError(f"cannot write the run's credentials in {directory}: {exc}") from None
+    if control_key is not None:
+        paths["estop_key"] = Path(control_key)
+    return paths
+
+
 def _up(args: argparse.Namespace) -> int:
     from teleop.report import report
     from teleop.up import events_line, up
@@ -118,23 +135,36 @@ def _up(args: argparse.Namespace) -> int:
         node_args += ["--set", item]
     if args.spin is not None:
         node_args += ["--spin", repr(args.spin)]
-    if args.control_key is not None:
-        node_args += ["--control-key", args.control_key]
-    relay_key = [] if args.control_key is None else ["--control-key", args.control_key]  # it signs its clock
-    extra = {"relay": relay_key, "slave": ["--clock-offset-s", repr(args.clock_offset_s)]}
     session = args.session or f"up{os.getpid()}"
+    secured = None if args.insecure else secure_run(out / SECURE_DIR, session, args.control_key)
+    key = args.control_key if secured is None else str(secured["estop_key"])
+    if key is not None:
+        node_args += ["--control-key", key]
+    extra = {"relay": [] if key is None else ["--control-key", key],  # it signs its clock
+             "master": [], "slave": ["--clock-offset-s", repr(args.clock_offset_s)]}  # fmt: skip
+    if secured is not None:
+        for role in extra:
+            extra[role] += ["--zenoh-config", str(secured[role])]
     print(f"teleop up: relay, slave and master ({args.controller}, {args.env}, delay {args.delay:g} s, "
           f"{args.duration:g} s) in {out}, session {session}", flush=True)  # fmt: skip
-    viewer = None
-    if args.view:
+    if secured is not None or args.view:
         from teleop.up import free_port
-        from teleop.view import spawn_beside
 
         args.port = args.port or free_port()
+    if secured is not None:
+        reach = f"--session {session} --connect tcp/127.0.0.1:{args.port} --zenoh-config"
+        print(f"teleop up: secured (Zenoh usrpwd, the session's ACL, signed control), credentials in {out / SECURE_DIR}"
+              f"\nteleop up: e-stop: teleop estop {reach} {secured['estop']} --key {secured['estop_key']}"
+              f"\nteleop up: live view: teleop view {reach} {secured['observer']}", flush=True)  # fmt: skip
+    viewer = None
+    if args.view:
+        from teleop.view import spawn_beside
+
         out.mkdir(parents=True, exist_ok=True)
         # below the nodes' priority: they always preempt it; ordinary work does not starve it
         view_rt = 1 if args.rt_priority > 1 else 0
-        viewer = spawn_beside(session, f"tcp/127.0.0.1:{args.port}", args.view_port, out / "view.log", view_rt)
+        config = None if secured is None else secured["observer"]
+        viewer = spawn_beside(session, f"tcp/127.0.0.1:{args.port}", args.view_port, out / "view.log", view_rt, config)
         print(f"teleop up: live view on ws://127.0.0.1:{args.view_port} (Foxglove, subprotocol foxglove.sdk.v1; "
               f"layout docs/foxglove-layout.json)", flush=True)  # fmt: skip
     try:
@@ -207,6 +237,12 @@ def add_parsers(sub: Any) -> None:
     u.add_argument(
         "--control-key", default=None, metavar="FILE",
         help="both nodes sign every control message with this key and obey only signed ones (teleop estop --key)",
+    )  # fmt: skip
+    u.add_argument(
+        "--insecure", action="store_true",
+        help=f"no authentication and no ACL: any local Zenoh client may reach the control path (the nodes still "
+        f"validate and count what they drop); default: the three processes authenticate (Zenoh usrpwd) under the "
+        f"session's default-deny ACL and sign control messages, with fresh credentials in OUT/{SECURE_DIR}/",
     )  # fmt: skip
     u.add_argument(
         "--clock-offset-s", type=float, default=0.0,

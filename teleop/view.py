@@ -210,10 +210,15 @@ def _open_session(args: argparse.Namespace, stop: threading.Event) -> Any:
                 raise TeleopError(f"cannot open the Zenoh session: {exc}") from exc
 
 
-def spawn_beside(session: str, endpoint: str, port: int, log_path: Path, rt_priority: int) -> subprocess.Popen[str]:
-    """`teleop view` as a child process for `teleop up --view`; stop it with `stop_child`."""
+def spawn_beside(
+    session: str, endpoint: str, port: int, log_path: Path, rt_priority: int, zenoh_config: Path | None = None
+) -> subprocess.Popen[str]:
+    """`teleop view` as a child process for `teleop up --view` (`zenoh_config`: the observer's, when secured);
+    stop it with `stop_child`."""
     cmd = [sys.executable, "-m", "teleop.cli", "view", "--session", session, "--connect", endpoint,
            "--port", str(port), "--rt-priority", str(rt_priority), "--connect-timeout", "30"]  # fmt: skip
+    if zenoh_config is not None:
+        cmd += ["--zenoh-config", str(zenoh_config)]
     log = open(log_path, "w")  # noqa: SIM115 - the child holds it; closed when the child ends
     return subprocess.Popen(cmd, stdout=log, stderr=log, text=True, process_group=0)
 

@@ -88,6 +88,7 @@ def run_observed(out: Path, mode: str) -> dict[str, Any]:
     port, session = free_port(), f"obs{free_port()}"
     cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", str(DURATION_S), "--delay", str(DELAY_S)]
     cmd += ["--out", str(out), "--port", str(port), "--session", session, "--quiet"]
+    cmd += ["--insecure"]  # the isolation without the ACL: any client may subscribe (the ACL's: test_security.py)
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     observer = Observer(port, session, mode) if mode != "none" else None
     try:

@@ -120,7 +120,7 @@ def forge_into_up(out: Path, end: str) -> int:
     as any client could; the run's exit code (asserted 0, with its output)."""
     port, session = free_port(), f"poison{free_port()}"
     cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", str(DURATION_S), "--delay", str(DELAY_S)]
-    cmd += ["--out", str(out), "--port", str(port), "--session", session, "--quiet"]
+    cmd += ["--out", str(out), "--port", str(port), "--session", session, "--quiet", "--insecure"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     z = open_client(port)
     forger = Forger(z, session)

@@ -55,6 +55,7 @@ def test_messages_held_up_by_a_stalled_relay_are_late_not_lost(tmp_path: Path) -
     port, session = free_port(), f"late{free_port()}"
     cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", str(DURATION_S), "--delay", str(DELAY_S)]
     cmd += ["--out", str(tmp_path), "--port", str(port), "--session", session, "--quiet"]
+    cmd += ["--insecure"]  # this test's own client waits on the relay's copies without credentials
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     pid = relay_pid(session)
     deadline = time.monotonic() + 20

@@ -1,0 +1,154 @@
+"""`teleop up` secured by default: Zenoh usrpwd and the session's ACL (issue 10, item 1).
+
+One `teleop up` (its default: secured) (AFLC1, hard wall, 0.25 s each way) runs for
+`DURATION_S` while this test's own Zenoh clients try it: a session without
+credentials, and a flooder holding the observer's credentials (what a viewer
+gets) that puts far-ahead well-formed messages and garbage on both nodes'
+delivered keys at 10 per ms (`benchmarks/flood_acl.py`'s flooder).  The nodes must see none of the flood and lose
+nothing; the observer still gets the relay's copies; the secured e-stop
+(the run's estop user and key, as `teleop up` prints them), started with
+the flood, stops both nodes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from benchmarks.flood_acl import flood, open_client
+from channel.zenoh_config import build_config
+from common import topics
+from teleop import mcap_log
+from teleop.report import load
+from teleop.up import free_port
+
+REPO = Path(__file__).resolve().parents[1]
+DURATION_S = 10.0
+FLOOD_S = 3.0  # from the first copy the observer sees
+
+
+@dataclass
+class Attack:
+    """What the test's own clients did and saw during the secured run."""
+
+    anonymous_refused: bool
+    flood_sent: int
+    flood_seconds: float
+    copies_seen: int
+    estop_returncode: int
+    estop_done_s: float  # when `teleop estop` returned, from the first copy seen
+
+
+def _attack(out: Path, endpoint: str, session: str) -> Attack:
+    """The outside clients' part of the run, from the moment `teleop up` has written its credentials."""
+    secure = out / "secure"
+    give_up = time.monotonic() + 30.0
+    while not (secure / "observer.json5").is_file():
+        if time.monotonic() > give_up:
+            raise AssertionError("teleop up wrote no observer config")
+        time.sleep(0.05)
+    observer = open_client(endpoint, secure / "observer.json5", 30.0)
+    copies: list[int] = []
+    seen = threading.Event()
+
+    def on_copy(_sample: zenoh.Sample) -> None:
+        copies.append(1)
+        seen.set()
+
+    sub = observer.declare_subscriber(topics.observer_key(session, "**"), on_copy)
+    try:
+        if not seen.wait(30.0):
+            raise AssertionError("the observer saw no copy: the run did not start")
+        started = time.monotonic()
+        try:
+            zenoh.open(build_config(mode="client", connect=[endpoint])).close()
+            anonymous_refused = False
+        except zenoh.ZError:
+            anonymous_refused = True
+        cmd = [sys.executable, "-m", "teleop.cli", "estop", "--session", session, "--connect", endpoint]
+        cmd += ["--zenoh-config", str(secure / "estop.json5"), "--key", str(secure / "estop.key")]
+        # started with the flood: it sends once its interpreter is up, during the flood or after it
+        estop = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        sent, took = flood(observer, session, FLOOD_S)
+        estop.communicate(timeout=30)
+        estop_done_s = time.monotonic() - started
+    finally:
+        sub.undeclare()
+        observer.close()
+    return Attack(anonymous_refused, sent, took, len(copies), estop.returncode, estop_done_s)
+
+
+@pytest.fixture(scope="module")
+def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, dict[str, Any], Attack]]:
+    out = tmp_path_factory.mktemp("secure") / "run"
+    port, session = free_port(), f"sec{os.getpid()}"
+    cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", str(DURATION_S), "--quiet"]
+    cmd += ["--out", str(out), "--port", str(port), "--session", session, "--spin", "0"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        attack = _attack(out, f"tcp/127.0.0.1:{port}", session)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    print(f"\n{stdout}\n{attack}")
+    assert proc.returncode == 0, stderr + stdout
+    yield out, load(out).summaries, attack
+
+
+def test_a_client_without_credentials_cannot_open_a_session(secured: tuple[Path, dict[str, Any], Attack]) -> None:
+    """usrpwd: the relay closes the transport of an unauthenticated client during the handshake."""
+    assert secured[2].anonymous_refused
+
+
+def test_an_observer_flood_on_the_delivered_keys_never_reaches_the_nodes(
+    secured: tuple[Path, dict[str, Any], Attack],
+) -> None:
+    """The ACL lets nobody but the relay's own session put on */delivered: no node counts a single drop."""
+    _, summaries, attack = secured
+    rate = attack.flood_sent / attack.flood_seconds
+    print(f"flood {attack.flood_sent} messages in {attack.flood_seconds:.2f} s = {rate:.0f}/s")
+    assert rate > 1000  # at least the control rate was offered
+    for role in ("master", "slave"):
+        assert summaries[role]["dropped"] == {}, role
+        assert summaries[role]["dropped_malformed"] == 0 and summaries[role]["dropped_stale"] == 0, role
+
+
+def test_the_secured_run_loses_no_genuine_message(secured: tuple[Path, dict[str, Any], Attack]) -> None:
+    """Byte for byte, what each node sent is what the other accepted."""
+    out, summaries, _ = secured
+    for sender, sent_topic, receiver, delivered in (
+        ("master", topics.M2S_SENT, "slave", topics.M2S_DELIVERED),
+        ("slave", topics.S2M_SENT, "master", topics.S2M_DELIVERED),
+    ):
+        tx = [r.payload for r in mcap_log.read_messages(out / f"{sender}.mcap", sent_topic)]
+        rx = [r.payload for r in mcap_log.read_messages(out / f"{receiver}.mcap", delivered)]
+        assert len(tx) == summaries[sender]["sent"] > 0.5 * DURATION_S / 1e-3
+        assert rx == tx, f"{delivered}: {len(rx)} accepted of {len(tx)} sent"
+
+
+def test_the_observer_still_gets_the_relays_copies(secured: tuple[Path, dict[str, Any], Attack]) -> None:
+    """Denied the control path, not the run: a viewer with the observer's credentials sees observe/**."""
+    assert secured[2].copies_seen > 1000
+
+
+def test_the_secured_estop_stops_both_nodes(secured: tuple[Path, dict[str, Any], Attack]) -> None:
+    """The estop user and the run's key, as `teleop up` prints them, reach both nodes."""
+    _, summaries, attack = secured
+    assert attack.estop_returncode == 0
+    assert attack.estop_done_s < DURATION_S - 1.0, "the e-stop was sent too late to judge"
+    for role in ("master", "slave"):
+        assert summaries[role]["final_mode"] == "estop", role
+        assert json.dumps(summaries[role]["control_rejected"]) == "{}", role
