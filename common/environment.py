@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
+from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
-from common.params import EnvParams, Vec
+from common.params import EnvParams, Vec, built_once, rows
 
 
 def has_wall(env: EnvParams) -> Vec:
@@ -27,21 +29,60 @@ def _is_zero(value: Vec | float) -> bool:
     return isinstance(value, float | int) and value == 0.0
 
 
+def _build_table(env: EnvParams | None, batch: int) -> Vec:
+    if env is None:
+        return np.zeros((3, batch))
+    return rows((env.contact_rad, env.stiffness_nm_per_rad, env.damping_nms_per_rad), batch)
+
+
+_cached_table = lru_cache(maxsize=64)(_build_table)
+
+
+def table(env: EnvParams | None, batch: int) -> Vec:
+    """(3, B) float64: the wall's contact position, stiffness and damping per scenario (none: zeros),
+    built once per parameter values (read, never written)."""
+    return built_once(_cached_table, _build_table, env, batch)
+
+
+@njit("void(f8[:, :], b1, f8[:], f8[:], f8[:], b1[:])", cache=True)
+def _sense(wall, damped, q, dq, tau, contact):  # type: ignore[no-untyped-def]
+    """Per scenario b: tau[b] = eq. 4.1, with the wall's damping term when `damped` (`sense`), and
+    contact[b]; min(push, 0) as numpy's (NaN kept, -0 -> 0)."""
+    for b in range(q.shape[0]):
+        position, stiffness, damping = wall[0, b], wall[1, b], wall[2, b]
+        penetration = q[b] - position
+        push = -stiffness * penetration
+        if damped:
+            push = push - damping * dq[b]
+        tau[b] = (push if push < 0.0 or push != push else 0.0) if penetration > 0.0 else 0.0
+        contact[b] = q[b] > position and (stiffness > 0.0 or damping > 0.0)
+
+
+def sense(env: EnvParams, q_rad: Vec, dq_rad_s: Vec | float = 0.0) -> tuple[Vec, Vec]:
+    """The environment torque on the slave (N m, eq. 4.1 plus the wall's damping unless it is a single 0;
+    <= 0) and its contact sensor (past the contact position of a wall), per scenario, shaped as q."""
+    q, dq = _writable(q_rad), np.asarray(dq_rad_s, dtype=float)
+    dq = _writable(dq) if dq.shape == q.shape else np.full(q.shape, dq)
+    n = q.size
+    tau, contact = np.empty(n), np.empty(n, dtype=bool)
+    _sense(table(env, n), not _is_zero(env.damping_nms_per_rad), q.reshape(-1), dq.reshape(-1), tau, contact)
+    return tau.reshape(q.shape), contact.reshape(q.shape)
+
+
+def _writable(x: Vec | float) -> Vec:
+    """x as a C-contiguous float array the kernels accept (a copy only where it is read-only or strided)."""
+    a = np.ascontiguousarray(x, dtype=float)
+    return a if a.flags.writeable else a.copy()
+
+
 def in_contact(env: EnvParams, q_rad: Vec) -> Vec:
-    """The slave's contact sensor: past the contact position of a wall."""
-    past: Vec = np.asarray(np.asarray(q_rad) > env.contact_rad)
-    if isinstance(env.stiffness_nm_per_rad, float | int) and isinstance(env.damping_nms_per_rad, float | int):
-        return past if env.stiffness_nm_per_rad > 0 or env.damping_nms_per_rad > 0 else np.zeros_like(past)
-    return np.asarray(past & has_wall(env).astype(bool))
+    """The slave's contact sensor: past the contact position of a wall (`sense`)."""
+    return sense(env, q_rad)[1]
 
 
 def torque(env: EnvParams, q_rad: Vec, dq_rad_s: Vec) -> Vec:
-    """Environment torque on the slave (N m), eq. 4.1 (plus damping if set)."""
-    penetration = q_rad - env.contact_rad
-    push = -env.stiffness_nm_per_rad * penetration
-    if not _is_zero(env.damping_nms_per_rad):
-        push = push - env.damping_nms_per_rad * dq_rad_s
-    return np.asarray(np.where(penetration > 0.0, np.minimum(push, 0.0), 0.0))
+    """Environment torque on the slave (N m), eq. 4.1 (plus damping if set) (`sense`)."""
+    return sense(env, q_rad, dq_rad_s)[0]
 
 
 def damping(env: EnvParams, q_rad: Vec) -> Vec | float:

@@ -27,15 +27,20 @@ def _on(amplitude_nm: Scalar) -> bool:
     return amplitude_nm != 0.0 if isinstance(amplitude_nm, float | int) else True
 
 
+def _num(value: Scalar) -> Vec | float:
+    """A parameter as a number to compute with: a float as it is, anything else as a float array."""
+    return value if isinstance(value, float) else np.asarray(value, dtype=float)
+
+
 def probes(h: HumanParams, t_s: float) -> Vec | float:
     """Bias + pulse + multisine components of a profile (0 when all are off)."""
     out: Vec | float = 0.0
     if _on(h.bias_nm):
-        out = out + np.asarray(h.bias_nm, dtype=float)
+        out = out + _num(h.bias_nm)
     if _on(h.pulse_nm) and h.pulse_start_s <= t_s < h.pulse_start_s + h.pulse_width_s:
-        out = out + np.asarray(h.pulse_nm, dtype=float)
+        out = out + _num(h.pulse_nm)
     if _on(h.multisine_nm):
-        out = out + np.asarray(h.multisine_nm, dtype=float) * multisine(t_s)
+        out = out + _num(h.multisine_nm) * multisine(t_s)
     return out
 
 
@@ -46,11 +51,11 @@ def hand_torque(h: HumanParams, t_s: float, q_rad: Scalar, dq_rad_s: Scalar) -> 
     ever gives back the spring energy it stored).
     """
     w = 2.0 * math.pi * h.frequency_hz
-    a_int = np.asarray(h.intent_amplitude_rad, dtype=float)
+    a_int = _num(h.intent_amplitude_rad)
     q_int, dq_int = a_int * math.sin(w * t_s), a_int * w * math.cos(w * t_s)
-    intended = np.asarray(h.intent_torque_nm, dtype=float) * math.sin(w * t_s)
-    spring = np.asarray(h.hand_stiffness_nm_per_rad, dtype=float) * (q_int - np.asarray(q_rad))
-    damper = np.asarray(h.hand_damping_nms_per_rad, dtype=float) * (dq_int - np.asarray(dq_rad_s))
+    intended = _num(h.intent_torque_nm) * math.sin(w * t_s)
+    spring = _num(h.hand_stiffness_nm_per_rad) * (q_int - np.asarray(q_rad))
+    damper = _num(h.hand_damping_nms_per_rad) * (dq_int - np.asarray(dq_rad_s))
     return np.asarray(spring + damper + intended)
 
 
@@ -62,23 +67,23 @@ def torque(h: HumanParams, t_s: float, q_rad: Scalar = 0.0, dq_rad_s: Scalar = 0
     return np.asarray(_profile(h, t_s) + probes(h, t_s))
 
 
-def _profile(h: HumanParams, t_s: float) -> Vec:
-    a = np.asarray(h.amplitude_nm, dtype=float)
+def _profile(h: HumanParams, t_s: float) -> Vec | float:
+    a = _num(h.amplitude_nm)
     if h.kind == "sine":
-        return np.asarray(a * math.sin(2.0 * math.pi * h.frequency_hz * t_s))
+        return a * math.sin(2.0 * math.pi * h.frequency_hz * t_s)
     if h.kind == "step":
-        return np.asarray(a * (1.0 if t_s >= h.step_time_s else 0.0))
+        return a * (1.0 if t_s >= h.step_time_s else 0.0)
     if h.kind == "chirp":
         tc = min(t_s, h.chirp_duration_s)
         rate = (h.chirp_f1_hz - h.frequency_hz) / h.chirp_duration_s
         phase = 2.0 * math.pi * (h.frequency_hz * tc + 0.5 * rate * tc * tc)
         if t_s > h.chirp_duration_s:
             phase += 2.0 * math.pi * h.chirp_f1_hz * (t_s - h.chirp_duration_s)
-        return np.asarray(a * math.sin(phase))
+        return a * math.sin(phase)
     if h.kind == "recorded":
         if not h.times_s:
             raise ValueError("a recorded human profile needs at least one (time, torque) sample")
-        return np.asarray(a * float(np.interp(t_s, h.times_s, h.torques_nm)))
+        return a * float(np.interp(t_s, h.times_s, h.torques_nm))
     raise ValueError(f"unknown human profile {h.kind!r}")
 
 

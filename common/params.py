@@ -32,6 +32,8 @@ def built_once(cached: Callable[..., T], build: Callable[..., T], *args: Any) ->
 
 def rows(values: tuple[Scalar | bool, ...], batch: int) -> Vec:
     """(len(values), B) float64: each value one per scenario, or one for all."""
+    if batch == 1:  # a live node's batch: the values as numbers (an array of any other size still raises)
+        return np.array([v.item() if type(v) is np.ndarray else v for v in values], dtype=float).reshape(-1, 1)
     out = np.empty((len(values), batch))
     for i, value in enumerate(values):
         out[i] = value

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from common import environment
 from common.params import EnvParams, PlantParams, RigidArms, Vec, built_once, rows
 
 
@@ -130,15 +131,7 @@ def _build_arm_table(p: Arm, batch: int) -> Vec:
     return np.array(tables)
 
 
-def _build_env_table(env: EnvParams | None, batch: int) -> Vec:
-    if env is None:
-        return np.zeros((3, batch))
-    values = (env.contact_rad, env.stiffness_nm_per_rad, env.damping_nms_per_rad)
-    return rows(values, batch)
-
-
 _cached_arm_table = lru_cache(maxsize=64)(_build_arm_table)
-_cached_env_table = lru_cache(maxsize=64)(_build_env_table)
 
 
 def _arm_table(p: Arm, batch: int) -> Vec:
@@ -146,11 +139,6 @@ def _arm_table(p: Arm, batch: int) -> Vec:
     0 D = m L^2 / 3, 1 L, 2 m, 3 g, 4 payload m_p, 5 its pick-up time, 6 viscous c, 7 F_c, 8 F_s - F_c,
     9 v_s, 10 the actuator gain k_a."""
     return built_once(_cached_arm_table, _build_arm_table, p, batch)
-
-
-def _env_table(env: EnvParams | None, batch: int) -> Vec:
-    """(3, B) float64: the wall's contact position, stiffness and damping per scenario (none: zeros)."""
-    return built_once(_cached_env_table, _build_env_table, env, batch)
 
 
 @njit("void(f8[:, :, :], f8[:, :], f8[:, :], f8, i8, f8, f8[:, :])", cache=True)
@@ -234,7 +222,7 @@ def step(
     signals = (s.q_rad, s.dq_rad_s, torque_nm, damping_nms_per_rad, external_nm)
     _integrate(
         _arm_table(p, batch),
-        _env_table(env, batch),
+        environment.table(env, batch),
         rows(signals, batch),
         float(s.t_s),
         int(substeps),

@@ -96,6 +96,11 @@ def link_alive(last_rx_local_s: float | None, now_s: float, params: SafetyParams
 
 
 def _scalar(x: object) -> float:
+    """The first value of a batch of one (or a number) as a float."""
+    if isinstance(x, np.ndarray):
+        return float(x.item(0))
+    if isinstance(x, float | int):
+        return float(x)
     return float(np.asarray(x, dtype=float).reshape(-1)[0])
 
 

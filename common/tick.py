@@ -51,7 +51,9 @@ class ProfileOperator:
         shape = np.shape(q_rad)
         if tau.shape == shape:
             return tau
-        return np.full(shape, tau) if tau.ndim == 0 else np.broadcast_to(tau, shape)
+        out = np.empty(shape)
+        out[...] = tau  # one torque for the batch, or one per scenario broadcast to it
+        return out
 
 
 @dataclass(frozen=True)
@@ -143,8 +145,7 @@ def control(side: Side, state: SideState, k: int, t_s: float, received: Message)
         return TickOutput(SideState(half, arm, tau_h), act, tx, signals, side.scheme.master_internals(half))
     assert side.env is not None, "a slave side needs an environment"
     env = environment.at(side.env, t_s)
-    tau_e = environment.torque(env, arm.q_rad, arm.dq_rad_s)
-    contact = environment.in_contact(env, arm.q_rad)
+    tau_e, contact = environment.sense(env, arm.q_rad, arm.dq_rad_s)
     meas = Measurement(k, t_s, arm.q_rad, arm.dq_rad_s, arm.ddq_rad_s2, tau_e, contact, arm.tau_act_nm)
     half, act, tx = side.scheme.slave_step(side.controller, state.controller, meas, received, side.period_s)
     signals = {"q_s": arm.q_rad, "dq_s": arm.dq_rad_s, "tau_sc": act.torque_nm, "tau_e": tau_e, "contact": contact}
