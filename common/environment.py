@@ -20,11 +20,6 @@ from numba import njit
 from common.params import EnvParams, Vec, built_once, rows
 
 
-def has_wall(env: EnvParams) -> Vec:
-    """True where the scenario has a wall at all (k > 0 or c > 0)."""
-    return np.asarray((np.asarray(env.stiffness_nm_per_rad) > 0) | (np.asarray(env.damping_nms_per_rad) > 0))
-
-
 def _is_zero(value: Vec | float) -> bool:
     return isinstance(value, float | int) and value == 0.0
 
