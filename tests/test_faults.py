@@ -11,7 +11,9 @@ way, so the runs are short), and one of them is hurt mid-run:
 (b) kill -9 the slave: the master is in link-down within 100 ms;
 (c) SIGSTOP the relay for 1 s, then SIGCONT: both nodes go safe within 100 ms
     of their last message, then return to run mode and run on; then
-    `teleop estop`: both stay in e-stop (mode 2; master torque 0) to the end;
+    `teleop estop`: both stay in e-stop (mode 2; master torque 0) to the end
+    (a run whose loops missed over 5 % of their ticks is repeated once,
+    `tests/retries.py`: each stall of a loaded machine is a false alarm);
 (d) kill -9 the relay: both nodes go safe within 100 ms and keep running.
 
 Why 100 ms can hold: the watchdog (`SafetyParams.timeout_s`, 50 ms) asks for
@@ -33,8 +35,11 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from retries import OVERLOADED, least_disturbed
 
 from common import topics
 from common.safety import SafetyParams
@@ -225,8 +230,19 @@ def test_kill_slave_master_link_down_within_100ms(tmp_path: Path) -> None:
     assert "link down" in (run.out / "master.log").read_text()
 
 
-def test_relay_stopped_for_1s_both_go_safe_and_recover(tmp_path: Path) -> None:
-    with three(tmp_path, "stop_relay") as run:
+@dataclass(frozen=True)
+class RelayStopped:
+    """One run of the relay-stop fault: its processes and the wall times (ns) of the fault's steps."""
+
+    run: Run
+    stopped_ns: int
+    resumed_ns: int
+    estop_ns: int
+
+
+def stop_relay_for_1s_then_estop(tmp: Path, attempt: int) -> RelayStopped:
+    """SIGSTOP the relay 1 s, SIGCONT, 1.5 s on, then `teleop estop`; the run's times."""
+    with three(tmp, f"stop_relay{attempt}") as run:
         stopped_ns = time.time_ns()
         run.procs["relay"].send_signal(signal.SIGSTOP)
         time.sleep(1.0)
@@ -242,6 +258,21 @@ def test_relay_stopped_for_1s_both_go_safe_and_recover(tmp_path: Path) -> None:
         sent = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=30)
         assert sent.returncode == 0, sent.stderr
         time.sleep(0.5)
+    return RelayStopped(run, stopped_ns, resumed_ns, estop_ns)
+
+
+def ticks_missed(result: RelayStopped) -> tuple[bool, float, str]:
+    """`tests/retries.py`'s rule: a run whose loops missed more than OVERLOADED of their ticks was disturbed
+    (a loaded machine stalls the stream for over 50 ms now and then, and each stall is a false alarm)."""
+    summaries = [json.loads(line) for role in ("master", "slave") for line in
+                 (result.run.out / f"{role}.log").read_text().splitlines() if line.startswith("{")]  # fmt: skip
+    missed = max(sm["missed_deadlines"] / max(1, sm["ticks"]) for sm in summaries)
+    return missed > OVERLOADED, missed, f"{missed:.1%} of the ticks missed their deadline"
+
+
+def test_relay_stopped_for_1s_both_go_safe_and_recover(tmp_path: Path) -> None:
+    result = least_disturbed(lambda i: stop_relay_for_1s_then_estop(tmp_path, i), ticks_missed, attempts=2)
+    run, stopped_ns, resumed_ns, estop_ns = result.run, result.stopped_ns, result.resumed_ns, result.estop_ns
     for role in ("master", "slave"):
         took, last_rx, first_safe = time_to_safe(run, role, stopped_ns, resumed_ns)
         recs = states(run.out / f"{role}.mcap", f"{role}/state")

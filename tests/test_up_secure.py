@@ -25,16 +25,17 @@ from typing import Any
 
 import pytest
 import zenoh
+from delivery import check_delivery
 
 from benchmarks.flood_acl import flood, open_client
 from channel.zenoh_config import build_config
 from common import topics
-from teleop import mcap_log
 from teleop.report import load
 from teleop.up import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 DURATION_S = 10.0
+DELAY_S = 0.25
 FLOOD_S = 3.0  # from the first copy the observer sees
 
 
@@ -93,7 +94,7 @@ def _attack(out: Path, endpoint: str, session: str) -> Attack:
 def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, dict[str, Any], Attack]]:
     out = tmp_path_factory.mktemp("secure") / "run"
     port, session = free_port(), f"sec{os.getpid()}"
-    cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", str(DURATION_S), "--quiet"]
+    cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", str(DURATION_S), "--delay", str(DELAY_S), "--quiet"]
     cmd += ["--out", str(out), "--port", str(port), "--session", session, "--spin", "0"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -127,16 +128,8 @@ def test_an_observer_flood_on_the_delivered_keys_never_reaches_the_nodes(
 
 
 def test_the_secured_run_loses_no_genuine_message(secured: tuple[Path, dict[str, Any], Attack]) -> None:
-    """Byte for byte, what each node sent is what the other accepted."""
-    out, summaries, _ = secured
-    for sender, sent_topic, receiver, delivered in (
-        ("master", topics.M2S_SENT, "slave", topics.M2S_DELIVERED),
-        ("slave", topics.S2M_SENT, "master", topics.S2M_DELIVERED),
-    ):
-        tx = [r.payload for r in mcap_log.read_messages(out / f"{sender}.mcap", sent_topic)]
-        rx = [r.payload for r in mcap_log.read_messages(out / f"{receiver}.mcap", delivered)]
-        assert len(tx) == summaries[sender]["sent"] > 0.5 * DURATION_S / 1e-3
-        assert rx == tx, f"{delivered}: {len(rx)} accepted of {len(tx)} sent"
+    """Byte for byte and in order, what each node sent is what the other accepted, never early."""
+    check_delivery(secured[0], DELAY_S, DURATION_S)
 
 
 def test_the_observer_still_gets_the_relays_copies(secured: tuple[Path, dict[str, Any], Attack]) -> None:
