@@ -68,7 +68,7 @@ def run_loops(count: int, args: argparse.Namespace, work_us: float) -> tuple[flo
 
 def run_system(args: argparse.Namespace) -> tuple[float, float, float]:
     """`teleop up` for the same length; (worst missed fraction, worst period p99 ms, worst tick work p50 µs)
-    of the two nodes."""
+    of the two nodes; prints the nodes' tick CPU p50 (the loop thread's CPU time over the tick) beside it."""
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", repr(args.seconds), "--out", tmp, "--quiet"]
         cmd += ["--rt-priority", str(args.rt_priority), "--spin", repr(args.spin)]
@@ -76,6 +76,8 @@ def run_system(args: argparse.Namespace) -> tuple[float, float, float]:
     lines = [line for line in text.splitlines() if line.startswith(("master: {", "slave: {"))]
     nodes = [json.loads(line.split(": ", 1)[1]) for line in lines]
     missed = max(s["missed_deadlines"] / s["scheduled_ticks"] for s in nodes)
+    works = ", ".join(f"{s['role']} {s['tick_work_us_p50']:.0f} / {s['tick_cpu_us_p50']:.0f}" for s in nodes)
+    print(f"  system tick work / its CPU time, p50 µs: {works}", flush=True)
     return missed, max(s["period_p99_ms"] for s in nodes), max(s["tick_work_us_p50"] for s in nodes)
 
 

@@ -73,6 +73,7 @@ class LoopFigures:
     lateness_p99_ms: float
     tick_work_us_p50: float
     tick_work_us_p99: float
+    tick_cpu_us_p50: float  # the loop thread's CPU time over the same span: what the tick computed, not waited
     stopped_by_signal: bool
     safety_transitions: tuple[SafetyTransition, ...]
     final_mode: str
@@ -187,6 +188,8 @@ def run_loop(
     state = tick.initial(side, 1)
     applied: Actuation | None = None
     step_ns = IntRing(WORK_HISTORY)  # bounded: a long run must not grow the process
+    cpu_ns = IntRing(WORK_HISTORY)
+    thread_ns = time.thread_time_ns
     pack = Packer().pack
     put, message, record_state = streams.sender.put, recorder.message, recorder.state
     sent_topic, state_topic = streams.sent_topic, streams.state_topic
@@ -212,6 +215,7 @@ def run_loop(
         previous = k
         rx = inbox.newest()
         c0 = time.perf_counter_ns()
+        u0 = thread_ns()
         out = tick.control(side, state, k, k * dt, rx)
         stamp = clock_ns()
         applied = guard.apply(k, stamp, inbox.last_fresh_ns, control.estop.is_set(), out)
@@ -235,6 +239,7 @@ def run_loop(
         message(sent_topic, payload, stamp, stamp, schema)
         record_state(state_topic, record, stamp)
         step_ns.append(time.perf_counter_ns() - c0)
+        cpu_ns.append(thread_ns() - u0)
         if master and progress and time.monotonic() - last_progress >= PROGRESS_EVERY_S:
             last_progress = time.monotonic()
             progress = say_progress(f"progress {k * dt:.1f} {n * dt:.1f} missed {missed}")
@@ -259,6 +264,7 @@ def run_loop(
         lateness_p99_ms=st.lateness_p99_s * 1e3,
         tick_work_us_p50=percentile(work, 50) / 1e3,
         tick_work_us_p99=percentile(work, 99) / 1e3,
+        tick_cpu_us_p50=percentile(cpu_ns.sorted(), 50) / 1e3,
         stopped_by_signal=stop.is_set(),
         safety_transitions=tuple(guard.transitions),
         final_mode=guard.state.mode,
