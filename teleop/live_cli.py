@@ -15,6 +15,7 @@ from typing import Any
 
 from common.errors import TeleopError
 from common.params import CONTROLLERS, ENVIRONMENTS
+from teleop.access import RunAccess, apply_run
 
 
 def _estop(args: argparse.Namespace) -> int:
@@ -32,6 +33,8 @@ def _estop(args: argparse.Namespace) -> int:
     from common import SCHEMA_VERSION, auth
     from runtime.control import control_key, read_key
 
+    apply_run(args, "estop")
+    args.session = args.session or "run"
     if args.listen is None and args.connect is None and args.zenoh_config is None:
         args.connect = [DEFAULT_ENDPOINT]
     if args.zenoh_mode is None and args.zenoh_config is None and args.listen is None:
@@ -120,9 +123,19 @@ def secure_run(directory: Path, session: str, control_key: str | None) -> dict[s
     return paths
 
 
+def run_access(session: str, port: int, secured: dict[str, Path] | None, key: str | None) -> RunAccess:
+    """What `--run DIR` reads: the session, the relay on loopback, and (secured) the estop and observer configs
+    and the control key, as absolute paths."""
+    absolute = None if key is None else str(Path(key).resolve())
+    if secured is None:
+        return RunAccess(session, f"tcp/127.0.0.1:{port}", control_key=absolute)
+    return RunAccess(session, f"tcp/127.0.0.1:{port}", str(secured["estop"].resolve()),
+                     str(secured["observer"].resolve()), absolute)  # fmt: skip
+
+
 def _up(args: argparse.Namespace) -> int:
     from teleop.report import report
-    from teleop.up import events_line, up
+    from teleop.up import events_line, free_port, up
 
     _check_up(args)
     out = Path(args.out)
@@ -147,15 +160,15 @@ def _up(args: argparse.Namespace) -> int:
             extra[role] += ["--zenoh-config", str(secured[role])]
     print(f"teleop up: relay, slave and master ({args.controller}, {args.env}, delay {args.delay:g} s, "
           f"{args.duration:g} s) in {out}, session {session}", flush=True)  # fmt: skip
-    if secured is not None or args.view:
-        from teleop.up import free_port
-
-        args.port = args.port or free_port()
+    args.port = args.port or free_port()  # chosen here: the access file and the printed lines name it
+    access = run_access(session, args.port, secured, key)
+    access.write(out)
     if secured is not None:
-        reach = f"--session {session} --connect tcp/127.0.0.1:{args.port} --zenoh-config"
-        print(f"teleop up: secured (Zenoh usrpwd, the session's ACL, signed control), credentials in {out / SECURE_DIR}"
-              f"\nteleop up: e-stop: teleop estop {reach} {secured['estop']} --key {secured['estop_key']}"
-              f"\nteleop up: live view: teleop view {reach} {secured['observer']}", flush=True)  # fmt: skip
+        print(f"teleop up: secured (Zenoh usrpwd, the session's ACL, signed control); credentials in "
+              f"{out / SECURE_DIR}", flush=True)  # fmt: skip
+    print(f"teleop up: e-stop: teleop estop --run {out}; live view: teleop view --run {out} (or --session {session} "
+          f"--connect {access.endpoint}{'' if secured is None else ' and the files in ' + str(out / SECURE_DIR)})",
+          flush=True)  # fmt: skip
     viewer = None
     if args.view:
         from teleop.view import spawn_beside
@@ -205,7 +218,11 @@ def add_estop_parser(sub: Any) -> None:
     from channel.zenoh_config import add_zenoh_args
 
     es = sub.add_parser("estop", help="emergency stop of a live run: both nodes hold / zero torque until it ends")
-    es.add_argument("--session", default="run", help="the run's session name")
+    es.add_argument("--session", default=None, help="the run's session name (default: run)")
+    es.add_argument(
+        "--run", default=None, metavar="DIR",
+        help="the --out of a teleop up run: its session, relay, e-stop credentials and key (options given win)",
+    )  # fmt: skip
     es.add_argument("--repeat", type=int, default=5, help="publish this many times, 10 ms apart")
     es.add_argument("--key", default=None, metavar="FILE", help="sign with this key (the nodes' --control-key)")
     add_zenoh_args(es)

@@ -6,7 +6,7 @@ credentials, and a flooder holding the observer's credentials (what a viewer
 gets) that puts far-ahead well-formed messages and garbage on both nodes'
 delivered keys at 10 per ms (`benchmarks/flood_acl.py`'s flooder).  The nodes must see none of the flood and lose
 nothing; the observer still gets the relay's copies; the secured e-stop
-(the run's estop user and key, as `teleop up` prints them), started with
+(`teleop estop --run`: the run's estop user and key), started with
 the flood, stops both nodes.
 """
 
@@ -77,8 +77,7 @@ def _attack(out: Path, endpoint: str, session: str) -> Attack:
             anonymous_refused = False
         except zenoh.ZError:
             anonymous_refused = True
-        cmd = [sys.executable, "-m", "teleop.cli", "estop", "--session", session, "--connect", endpoint]
-        cmd += ["--zenoh-config", str(secure / "estop.json5"), "--key", str(secure / "estop.key")]
+        cmd = [sys.executable, "-m", "teleop.cli", "estop", "--run", str(out)]  # the run's access file
         # started with the flood: it sends once its interpreter is up, during the flood or after it
         estop = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         sent, took = flood(observer, session, FLOOD_S)
@@ -138,7 +137,7 @@ def test_the_observer_still_gets_the_relays_copies(secured: tuple[Path, dict[str
 
 
 def test_the_secured_estop_stops_both_nodes(secured: tuple[Path, dict[str, Any], Attack]) -> None:
-    """The estop user and the run's key, as `teleop up` prints them, reach both nodes."""
+    """`teleop estop --run DIR`, as `teleop up` prints it: the estop user and the run's key reach both nodes."""
     _, summaries, attack = secured
     assert attack.estop_returncode == 0
     assert attack.estop_done_s < DURATION_S - 1.0, "the e-stop was sent too late to judge"

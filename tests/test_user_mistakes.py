@@ -62,6 +62,15 @@ def test_a_bad_value_is_one_line_and_exit_2_before_anything_starts(argv: tuple[s
     assert not out.exists()  # no process started, nothing written
 
 
+@pytest.mark.parametrize("verb", ["estop", "view"])
+def test_a_run_directory_that_is_not_one_is_one_line_and_exit_2(verb: str, tmp_path: Path) -> None:
+    """`--run DIR` without `teleop up`'s access file: said at once, nothing opened."""
+    rc, stdout, stderr, took = teleop(verb, "--run", str(tmp_path / "no-run"))
+    assert rc == 2, (stdout, stderr)
+    assert stderr.count("\n") == 1 and "connect.json" in stderr, stderr
+    assert took < FAST_S
+
+
 def test_a_relay_port_in_use_is_refused_before_the_run(tmp_path: Path) -> None:
     """Two runs can never share a relay port by accident: the second one is refused at once."""
     with socket.socket() as s:
