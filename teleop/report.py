@@ -390,6 +390,8 @@ def report(run_dir: str | Path, cost_us: float | None = None) -> tuple[dict[str,
             f"{role}: missed deadlines {sm.get('missed_deadlines')} (late {sm.get('late')}, skipped "
             f"{sm.get('skipped')}); period p50 {sm.get('period_p50_ms', math.nan):.3f} ms p99 "
             f"{sm.get('period_p99_ms', math.nan):.3f} ms max {sm.get('period_max_ms', math.nan):.3f} ms"
+            + (f"; tick work p50 {sm['tick_work_us_p50']:.0f} µs" if "tick_work_us_p50" in sm else "")
+            + (f" (its CPU time {sm['tick_cpu_us_p50']:.0f} µs)" if "tick_cpu_us_p50" in sm else "")
             + (f"; first tick {sm['first_tick']} (late start)" if sm.get("first_tick", 0) > 0 else "")
         )
     return {**r, "delivery": figures, "effective_delay_ticks": eff, "clock": clocks}, "\n".join(lines)

@@ -73,6 +73,7 @@ POSITION_RMS_ABS = 0.005
 FORCE_RMS_REL = 0.10
 CONTACT_ABS_S = 0.05
 P99_TOL_MS = 3.0  # delay p99 bound, over the delay
+CLOCK_READS_US = 5.0  # the tick's CPU span ends after its wall span: two clock reads and a ring append
 
 
 def run_up(out: Path, controller: str = "aflc1") -> float:
@@ -156,6 +157,15 @@ def test_both_loops_start_at_the_agreed_tick(judged: Judged) -> None:
         first = min(int(value["tick"]) for _, value in mcap_log.decoded(out / f"{role}.mcap", topic))  # type: ignore[index]
         assert first <= LATE_START_TICKS, (role, first)
         assert summaries[role]["first_tick"] == first  # the node's summary says so too
+
+
+def test_a_ticks_cpu_time_never_exceeds_its_wall_time(judged: Judged) -> None:
+    # the loop thread's CPU time over a tick is at most the tick's wall time (plus the clock reads):
+    # the summary's two figures measure one span, so a CPU figure above it would be a wrong span
+    _, out, _, _ = judged
+    for role, summary in load(out).summaries.items():
+        if role in ("master", "slave"):
+            assert 0 < summary["tick_cpu_us_p50"] <= summary["tick_work_us_p50"] + CLOCK_READS_US, (role, summary)
 
 
 def test_three_processes_deliver_everything_at_the_delay_and_track_like_the_simulator(
