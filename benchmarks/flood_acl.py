@@ -9,7 +9,7 @@ far-ahead and malformed messages per ms on both ``*/delivered`` keys for
 `--seconds`: with the run's observer credentials when secured, with none
 when not.  Prints per run the rate the flooder offered, how many flood
 messages the nodes dropped (what reached them), their safety transitions and
-missed deadlines.  `tests/test_up_secure.py` uses the same flooder.
+missed deadlines, and what the nodes dropped by reason.  `tests/test_up_secure.py` uses the same flooder.
 """
 
 from __future__ import annotations
@@ -108,7 +108,9 @@ def one_run(secure: bool, out: Path, seconds: float) -> str:
     transitions = "/".join(str(len(s[r]["safety_transitions"])) for r in roles)
     missed = "/".join(f"{s[r]['missed_deadlines'] / s[r]['scheduled_ticks']:.1%}" for r in roles)
     label = "secured" if secure else "insecure"
-    return f"{label:9s} {sent / took:8.0f}/s  dropped {dropped:>11s}  transitions {transitions:>7s}  missed {missed}"
+    reasons = "; ".join(f"{r} {dict(s[r]['dropped'])}" for r in roles if s[r]["dropped"])
+    line = f"{label:9s} {sent / took:8.0f}/s  dropped {dropped:>11s}  transitions {transitions:>7s}  missed {missed}"
+    return line + (f"\n          dropped by reason: {reasons}" if reasons else "")
 
 
 def main() -> None:
