@@ -25,6 +25,7 @@ RELAY_DIAGNOSTICS = "relay/diagnostics"  # what the relay refused (relay.mcap, a
 STREAMS = (M2S_SENT, M2S_DELIVERED, S2M_SENT, S2M_DELIVERED)
 NODE_CHUNK = "@node"  # verbatim chunk of the control path's keys
 OBSERVE_CHUNK = "observe"
+DEFAULT_SESSION = "run"  # the session a node, `teleop estop` and `teleop view` use when none is named
 
 
 def _checked(session: str) -> str:

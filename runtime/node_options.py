@@ -6,6 +6,7 @@ import argparse
 
 from channel.loop import DEFAULT_SPIN_S
 from channel.zenoh_config import DEFAULT_ENDPOINT, add_zenoh_args
+from common import topics
 from common.params import CONTROLLERS, ENVIRONMENTS
 from common.safety import SafetyParams
 from common.simulator import Setup
@@ -36,7 +37,7 @@ def node_parser(role: str) -> argparse.ArgumentParser:
     p.add_argument("--human-csv", default=None, help="recorded operator torque: CSV time_s,torque_nm")
     p.add_argument("--scenario", default=None, help="JSON file overriding parameter sets")
     p.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE", help="override one parameter")
-    p.add_argument("--session", default="run", help="run/session name: keys are teleop/<session>/...")
+    p.add_argument("--session", default=topics.DEFAULT_SESSION, help="run/session name: keys are teleop/<session>/...")
     p.add_argument("--out", default="runs/live", help=f"directory of {role}.mcap")
     p.add_argument("--wait", type=float, default=30.0, help="give up when the peer is not seen in this many s")
     p.add_argument(

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Literal
 
 from common.errors import TeleopError
+from common.topics import DEFAULT_SESSION
 
 ACCESS_FILE = "connect.json"
 Who = Literal["estop", "observer"]
@@ -52,12 +53,25 @@ class RunAccess:
             raise TeleopError(f"{path} is not a teleop up access file: {exc}") from None
 
 
+def add_run_args(parser: argparse.ArgumentParser, what: str) -> None:
+    """--session and --run DIR (`apply_run` fills and defaults them) on a verb that reaches a live run;
+    `what`: what the access file gives it besides the session and the relay."""
+    parser.add_argument("--session", default=None, help=f"the run's session name (default: {DEFAULT_SESSION})")
+    parser.add_argument(
+        "--run", default=None, metavar="DIR",
+        help=f"the --out of a teleop up run: its session, relay and {what} (options given win)",
+    )  # fmt: skip
+
+
 def apply_run(args: argparse.Namespace, who: Who) -> None:
     """Fill --session, --connect and --zenoh-config (the estop's also --key) from ``--run DIR``
-    where the command line left them unset."""
-    if args.run is None:
-        return
-    access = RunAccess.read(args.run)
+    where the command line left them unset; the session defaults to DEFAULT_SESSION."""
+    if args.run is not None:
+        _fill(args, who, RunAccess.read(args.run))
+    args.session = args.session or DEFAULT_SESSION
+
+
+def _fill(args: argparse.Namespace, who: Who, access: RunAccess) -> None:
     if args.session is None:
         args.session = access.session
     if args.connect is None and args.listen is None:

@@ -15,7 +15,7 @@ from typing import Any
 
 from common.errors import TeleopError
 from common.params import CONTROLLERS, ENVIRONMENTS
-from teleop.access import RunAccess, apply_run
+from teleop.access import RunAccess, add_run_args, apply_run
 
 
 def _estop(args: argparse.Namespace) -> int:
@@ -34,7 +34,6 @@ def _estop(args: argparse.Namespace) -> int:
     from runtime.control import control_key, read_key
 
     apply_run(args, "estop")
-    args.session = args.session or "run"
     if args.listen is None and args.connect is None and args.zenoh_config is None:
         args.connect = [DEFAULT_ENDPOINT]
     if args.zenoh_mode is None and args.zenoh_config is None and args.listen is None:
@@ -218,11 +217,7 @@ def add_estop_parser(sub: Any) -> None:
     from channel.zenoh_config import add_zenoh_args
 
     es = sub.add_parser("estop", help="emergency stop of a live run: both nodes hold / zero torque until it ends")
-    es.add_argument("--session", default=None, help="the run's session name (default: run)")
-    es.add_argument(
-        "--run", default=None, metavar="DIR",
-        help="the --out of a teleop up run: its session, relay, e-stop credentials and key (options given win)",
-    )  # fmt: skip
+    add_run_args(es, "e-stop credentials and key")
     es.add_argument("--repeat", type=int, default=5, help="publish this many times, 10 ms apart")
     es.add_argument("--key", default=None, metavar="FILE", help="sign with this key (the nodes' --control-key)")
     add_zenoh_args(es)

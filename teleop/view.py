@@ -37,7 +37,7 @@ from channel.zenoh_config import DEFAULT_ENDPOINT, add_zenoh_args, config_from_a
 from common import topics
 from common.errors import TeleopError
 from teleop import view_model as vm
-from teleop.access import apply_run
+from teleop.access import add_run_args, apply_run
 
 DEFAULT_RATE_HZ = 50.0
 DEFAULT_PORT = 8765
@@ -166,11 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
         f"WebSocket protocol (subprotocol foxglove.sdk.v1). Without --listen, --connect or --zenoh-config it "
         f"connects to {DEFAULT_ENDPOINT} as a client.",
     )
-    p.add_argument("--session", default=None, help="the run's session name (default: run)")
-    p.add_argument(
-        "--run", default=None, metavar="DIR",
-        help="the --out of a teleop up run: its session, relay and observer credentials (options given win)",
-    )  # fmt: skip
+    add_run_args(p, "observer credentials")
     p.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, help="messages per second per channel (50-100)")
     p.add_argument("--host", default="127.0.0.1", help="WebSocket address to bind (0.0.0.0 for other hosts)")
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"WebSocket port (default {DEFAULT_PORT})")
@@ -187,7 +183,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _check(args: argparse.Namespace) -> None:
     apply_run(args, "observer")
-    args.session = args.session or "run"
     if not 0 <= args.rt_priority <= 99:
         raise TeleopError(f"--rt-priority must be within 0-99, got {args.rt_priority}")
     if not 1.0 <= args.rate <= 1000.0:

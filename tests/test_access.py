@@ -9,7 +9,8 @@ import pytest
 
 from channel.zenoh_config import add_zenoh_args
 from common.errors import TeleopError
-from teleop.access import ACCESS_FILE, RunAccess, apply_run
+from common.topics import DEFAULT_SESSION
+from teleop.access import ACCESS_FILE, RunAccess, add_run_args, apply_run
 
 SECURED = RunAccess("up1", "tcp/127.0.0.1:7000", "/r/secure/estop.json5", "/r/secure/observer.json5", "/r/k.key")
 
@@ -17,8 +18,7 @@ SECURED = RunAccess("up1", "tcp/127.0.0.1:7000", "/r/secure/estop.json5", "/r/se
 def parsed(*argv: str) -> argparse.Namespace:
     """The options `teleop estop` takes that the access file can fill."""
     p = argparse.ArgumentParser()
-    p.add_argument("--session", default=None)
-    p.add_argument("--run", default=None)
+    add_run_args(p, "e-stop credentials and key")
     p.add_argument("--key", default=None)
     add_zenoh_args(p)
     return p.parse_args(argv)
@@ -56,6 +56,13 @@ def test_options_given_win_over_the_run_file(tmp_path: Path) -> None:
     args = parsed("--run", str(tmp_path), "--session", "mine", "--connect", "tcp/10.0.0.2:7447", "--zenoh-config", "z")
     apply_run(args, "estop")
     assert (args.session, args.connect, args.zenoh_config, args.key) == ("mine", ["tcp/10.0.0.2:7447"], "z", "/r/k.key")
+
+
+def test_without_a_run_the_session_is_the_default_one() -> None:
+    """No --run, no --session: the session every node uses when none is named."""
+    args = parsed()
+    apply_run(args, "observer")
+    assert (args.session, args.connect, args.zenoh_config) == (DEFAULT_SESSION, None, None)
 
 
 @pytest.mark.parametrize("text", ["", "[1, 2]", '{"session": "x"}', "not json"])
