@@ -73,7 +73,7 @@ POSITION_RMS_ABS = 0.005
 FORCE_RMS_REL = 0.10
 CONTACT_ABS_S = 0.05
 P99_TOL_MS = 3.0  # delay p99 bound, over the delay
-CLOCK_READS_US = 5.0  # the tick's CPU span ends after its wall span: two clock reads and a ring append
+CLOCK_READS_US = 5.0  # the tick's CPU span holds its wall span, two clock reads and a ring append
 
 
 def run_up(out: Path, controller: str = "aflc1") -> float:

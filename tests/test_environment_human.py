@@ -48,3 +48,29 @@ def test_recorded_profile_rejects_unordered_times():
     """Times must increase, else interpolation is meaningless."""
     with pytest.raises(ValueError):
         human.recorded([0.0, 0.0], [1.0, 2.0])
+
+
+def test_the_compiled_wall_is_eq_4_1_exactly_even_at_nan_inf_and_signed_zero():
+    """`environment.sense` against eq. 4.1 written with numpy: a diverged slave must read the same torque."""
+    rng = np.random.default_rng(1)
+    special = np.array([np.nan, np.inf, -np.inf, -0.0, 0.0, 0.1, 0.1000001, 1e300, -1e300])
+    walls = [
+        EnvParams(18.0), EnvParams(0.0), EnvParams(1.8, damping_nms_per_rad=0.3),
+        EnvParams(rng.choice([0.0, 18.0, 1.8], 9), damping_nms_per_rad=rng.choice([0.0, 0.2], 9)),
+        EnvParams(rng.choice([0.0, 18.0, 1.8], 9), contact_rad=rng.choice([0.1, -0.2, np.inf], 9)),
+    ]  # fmt: skip
+    with np.errstate(all="ignore"):
+        for trial in range(500):
+            env = walls[trial % len(walls)]
+            q = rng.choice(np.concatenate([special, rng.normal(0.1, 0.2, 20)]), 9)
+            dq = rng.choice(np.concatenate([special, rng.normal(0.0, 5.0, 20)]), 9)
+            penetration = q - env.contact_rad
+            push = -env.stiffness_nm_per_rad * penetration
+            if not (isinstance(env.damping_nms_per_rad, float) and env.damping_nms_per_rad == 0.0):
+                push = push - env.damping_nms_per_rad * dq
+            expected = np.where(penetration > 0.0, np.minimum(push, 0.0), 0.0)
+            walled = (np.asarray(env.stiffness_nm_per_rad) > 0) | (np.asarray(env.damping_nms_per_rad) > 0)
+            tau, contact = environment.sense(env, q, dq)
+            np.testing.assert_array_equal(tau, expected)
+            np.testing.assert_array_equal(np.signbit(tau), np.signbit(expected))
+            np.testing.assert_array_equal(contact, (q > env.contact_rad) & walled)

@@ -44,6 +44,7 @@ from retries import OVERLOADED, least_disturbed
 from common import topics
 from common.safety import SafetyParams
 from teleop import mcap_log
+from teleop.report import load
 from teleop.up import free_port
 
 REPO = Path(__file__).resolve().parents[1]
@@ -264,9 +265,8 @@ def stop_relay_for_1s_then_estop(tmp: Path, attempt: int) -> RelayStopped:
 def ticks_missed(result: RelayStopped) -> tuple[bool, float, str]:
     """`tests/retries.py`'s rule: a run whose loops missed more than OVERLOADED of their ticks was disturbed
     (a loaded machine stalls the stream for over 50 ms now and then, and each stall is a false alarm)."""
-    summaries = [json.loads(line) for role in ("master", "slave") for line in
-                 (result.run.out / f"{role}.log").read_text().splitlines() if line.startswith("{")]  # fmt: skip
-    missed = max(sm["missed_deadlines"] / max(1, sm["ticks"]) for sm in summaries)
+    nodes = [sm for role, sm in load(result.run.out).summaries.items() if role in ("master", "slave")]
+    missed = max(sm["missed_deadlines"] / max(1, sm["ticks"]) for sm in nodes)  # of the ticks run: it is cut short
     return missed > OVERLOADED, missed, f"{missed:.1%} of the ticks missed their deadline"
 
 
