@@ -39,7 +39,6 @@ PROGRESS_EVERY_S = 1.0
 SAFETY_EVENTS = {"safe": "link down: safe state", "run": "link up again: run", "estop": "e-stop"}
 SLAVE_PHASE = 0.5  # of a period: the slave loop's offset from the master's
 WORK_HISTORY = 60_000  # tick work times kept for the summary's percentiles (the last minute at 1 kHz)
-CPU_EVERY = 10  # the tick's CPU time is read on every tenth tick: a thread-clock read is a system call
 
 
 @dataclass(frozen=True)
@@ -74,7 +73,7 @@ class LoopFigures:
     lateness_p99_ms: float
     tick_work_us_p50: float
     tick_work_us_p99: float
-    tick_cpu_us_p50: float  # the loop thread's CPU time over a tick (every CPU_EVERY-th): what it computed, not waited
+    tick_cpu_us_p50: float  # the loop thread's CPU time over a tick and its two clock reads: computed, not waited
     stopped_by_signal: bool
     safety_transitions: tuple[SafetyTransition, ...]
     final_mode: str
@@ -189,7 +188,7 @@ def run_loop(
     state = tick.initial(side, 1)
     applied: Actuation | None = None
     step_ns = IntRing(WORK_HISTORY)  # bounded: a long run must not grow the process
-    cpu_ns = IntRing(WORK_HISTORY // CPU_EVERY)
+    cpu_ns = IntRing(WORK_HISTORY)
     thread_ns = time.thread_time_ns
     pack = Packer().pack
     put, message, record_state = streams.sender.put, recorder.message, recorder.state
@@ -215,8 +214,7 @@ def run_loop(
         first = k if first < 0 else first
         previous = k
         rx = inbox.newest()
-        sample_cpu = k % CPU_EVERY == 0
-        u0 = thread_ns() if sample_cpu else 0  # outside the wall span: the read is not the tick's work
+        u0 = thread_ns()  # outside the wall span: the read (a system call) is not the tick's work
         c0 = time.perf_counter_ns()
         out = tick.control(side, state, k, k * dt, rx)
         stamp = clock_ns()
@@ -241,8 +239,7 @@ def run_loop(
         message(sent_topic, payload, stamp, stamp, schema)
         record_state(state_topic, record, stamp)
         step_ns.append(time.perf_counter_ns() - c0)
-        if sample_cpu:
-            cpu_ns.append(thread_ns() - u0)
+        cpu_ns.append(thread_ns() - u0)
         if master and progress and time.monotonic() - last_progress >= PROGRESS_EVERY_S:
             last_progress = time.monotonic()
             progress = say_progress(f"progress {k * dt:.1f} {n * dt:.1f} missed {missed}")
