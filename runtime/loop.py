@@ -73,7 +73,7 @@ class LoopFigures:
     lateness_p99_ms: float
     tick_work_us_p50: float
     tick_work_us_p99: float
-    tick_cpu_us_p50: float  # the loop thread's CPU time over a tick and its two clock reads: computed, not waited
+    tick_cpu_us_p50: float  # the loop thread's CPU time within each tick's wall span: what it computed, not waited
     stopped_by_signal: bool
     safety_transitions: tuple[SafetyTransition, ...]
     final_mode: str
@@ -214,8 +214,8 @@ def run_loop(
         first = k if first < 0 else first
         previous = k
         rx = inbox.newest()
-        u0 = thread_ns()  # outside the wall span: the read (a system call) is not the tick's work
         c0 = time.perf_counter_ns()
+        u0 = thread_ns()  # inside the wall span, so a tick's CPU time never exceeds it
         out = tick.control(side, state, k, k * dt, rx)
         stamp = clock_ns()
         applied = guard.apply(k, stamp, inbox.last_fresh_ns, control.estop.is_set(), out)
@@ -238,8 +238,8 @@ def run_loop(
         put(payload)
         message(sent_topic, payload, stamp, stamp, schema)
         record_state(state_topic, record, stamp)
-        step_ns.append(time.perf_counter_ns() - c0)
         cpu_ns.append(thread_ns() - u0)
+        step_ns.append(time.perf_counter_ns() - c0)
         if master and progress and time.monotonic() - last_progress >= PROGRESS_EVERY_S:
             last_progress = time.monotonic()
             progress = say_progress(f"progress {k * dt:.1f} {n * dt:.1f} missed {missed}")

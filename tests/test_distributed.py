@@ -73,7 +73,6 @@ POSITION_RMS_ABS = 0.005
 FORCE_RMS_REL = 0.10
 CONTACT_ABS_S = 0.05
 P99_TOL_MS = 3.0  # delay p99 bound, over the delay
-CLOCK_READS_US = 5.0  # the tick's CPU span holds its wall span, two clock reads and a ring append
 
 
 def run_up(out: Path, controller: str = "aflc1") -> float:
@@ -160,12 +159,12 @@ def test_both_loops_start_at_the_agreed_tick(judged: Judged) -> None:
 
 
 def test_a_ticks_cpu_time_never_exceeds_its_wall_time(judged: Judged) -> None:
-    # the loop thread's CPU time over a tick is at most the tick's wall time (plus the clock reads):
-    # the summary's two figures measure one span, so a CPU figure above it would be a wrong span
+    # a thread cannot compute longer than the time that passed: each tick's CPU time is read within its
+    # wall span, so the median of the one is at most the median of the other
     _, out, _, _ = judged
     for role, summary in load(out).summaries.items():
         if role in ("master", "slave"):
-            assert 0 < summary["tick_cpu_us_p50"] <= summary["tick_work_us_p50"] + CLOCK_READS_US, (role, summary)
+            assert 0 < summary["tick_cpu_us_p50"] <= summary["tick_work_us_p50"], (role, summary)
 
 
 def test_three_processes_deliver_everything_at_the_delay_and_track_like_the_simulator(
