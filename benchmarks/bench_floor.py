@@ -1,6 +1,6 @@
 """The machine's own floor for a 1 kHz Python loop, beside the full system (printed, never asserted).
 
-    .venv/bin/python benchmarks/bench_floor.py [--seconds 20] [--rounds 3] [--work-us 250] [--no-system]
+    .venv/bin/python benchmarks/bench_floor.py [--seconds 20] [--rounds 3] [--work-us 250] [--no-system] [--hogs N]
 
 Runs, in each round and in this order, on the same `channel.loop.LoopTimer`
 and `channel.realtime.make_realtime` the nodes use:
@@ -17,7 +17,8 @@ fraction, of the period p99 and of the tick work p50 (the worse of the loops
 in a run; the bare loops' is the work they are given).  What the
 ``bare``/``work`` loops miss is the machine's (the hypervisor or the host
 taking the CPU), not the project's; the distance from ``two`` to ``system``
-is what Zenoh, recording and the relay cost.
+is what Zenoh, recording and the relay cost.  ``--hogs N`` runs N CPU-bound
+programs at normal priority beside every configuration (a busy machine).
 """
 
 from __future__ import annotations
@@ -29,11 +30,12 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from channel.loop import LoopTimer  # noqa: E402
+from channel.loop import DEFAULT_SPIN_S, LoopTimer  # noqa: E402
 from channel.realtime import make_realtime  # noqa: E402
 
 PERIOD_S = 1e-3
@@ -50,11 +52,22 @@ def worker(seconds: float, work_us: float, start_ns: int, rt_priority: int, spin
         while time.perf_counter_ns() < end:
             pass
     st = timer.stats()
-    print(json.dumps({"missed": st.missed / n, "period_p99_ms": st.period_p99_s * 1e3, "realtime": refused}))
+    print(json.dumps({"missed": st.missed / n, "period_p99_ms": st.period_p99_s * 1e3,
+                      "period_max_ms": st.period_max_s * 1e3, "realtime": refused}))  # fmt: skip
 
 
-def run_loops(count: int, args: argparse.Namespace, work_us: float) -> tuple[float, float, float]:
-    """`count` worker processes half a period apart; (worst missed fraction, worst period p99 ms, the work µs)."""
+@dataclass(frozen=True)
+class Run:
+    """One configuration's run: the worse loop's figures."""
+
+    missed: float  # fraction of scheduled ticks
+    period_p99_ms: float
+    period_max_ms: float
+    work_us: float  # the tick work p50 (the bare loops': the work they are given)
+
+
+def run_loops(count: int, args: argparse.Namespace, work_us: float) -> Run:
+    """`count` worker processes half a period apart."""
     start_ns = time.monotonic_ns() + 1_000_000_000  # interpreters start within a second
     procs = []
     for i in range(count):
@@ -63,12 +76,12 @@ def run_loops(count: int, args: argparse.Namespace, work_us: float) -> tuple[flo
         cmd += ["--spin", repr(args.spin)]
         procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True))
     results = [json.loads(p.communicate()[0]) for p in procs]
-    return max(r["missed"] for r in results), max(r["period_p99_ms"] for r in results), work_us
+    return Run(*(max(r[key] for r in results) for key in ("missed", "period_p99_ms", "period_max_ms")), work_us)
 
 
-def run_system(args: argparse.Namespace) -> tuple[float, float, float]:
-    """`teleop up` for the same length; (worst missed fraction, worst period p99 ms, worst tick work p50 µs)
-    of the two nodes; prints the nodes' tick CPU p50 (the loop thread's CPU time over the tick) beside it."""
+def run_system(args: argparse.Namespace) -> Run:
+    """`teleop up` for the same length, the worse of its two nodes; prints the nodes' tick CPU p50 (the loop
+    thread's CPU time over the tick) beside their tick work."""
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", repr(args.seconds), "--out", tmp, "--quiet"]
         cmd += ["--rt-priority", str(args.rt_priority), "--spin", repr(args.spin)]
@@ -78,7 +91,8 @@ def run_system(args: argparse.Namespace) -> tuple[float, float, float]:
     missed = max(s["missed_deadlines"] / s["scheduled_ticks"] for s in nodes)
     works = ", ".join(f"{s['role']} {s['tick_work_us_p50']:.0f} / {s['tick_cpu_us_p50']:.0f}" for s in nodes)
     print(f"  system tick work / its CPU time, p50 µs: {works}", flush=True)
-    return missed, max(s["period_p99_ms"] for s in nodes), max(s["tick_work_us_p50"] for s in nodes)
+    worst = (max(s[key] for s in nodes) for key in ("period_p99_ms", "period_max_ms", "tick_work_us_p50"))
+    return Run(missed, *worst)
 
 
 def main() -> None:
@@ -87,8 +101,9 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--work-us", type=float, default=250.0)
     ap.add_argument("--rt-priority", type=int, default=10)
-    ap.add_argument("--spin", type=float, default=0.0002, help="spin before each deadline (s), as the nodes")
+    ap.add_argument("--spin", type=float, default=DEFAULT_SPIN_S, help="spin before each deadline (s), as the nodes")
     ap.add_argument("--no-system", action="store_true", help="skip the teleop up runs")
+    ap.add_argument("--hogs", type=int, default=0, help="CPU-bound programs at normal priority beside every run")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--start-ns", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -102,21 +117,26 @@ def main() -> None:
     }
     if not args.no_system:
         configs["system"] = lambda: run_system(args)
-    results: dict[str, list[tuple[float, float, float]]] = {name: [] for name in configs}
-    for r in range(args.rounds):
-        for name, run in configs.items():
-            results[name].append(run())
-            missed, p99, work = results[name][-1]
-            print(f"round {r + 1} {name:6s}: missed {missed:.3%}, period p99 {p99:.3f} ms, work p50 {work:.0f} us",
-                  flush=True)  # fmt: skip
-    print(f"\n{args.seconds:g} s runs, {args.rounds} rounds, medians (work {args.work_us:g} us, spin {args.spin:g} s):")
-    print("| configuration | missed deadlines | period p99 ms | tick work p50 µs |")
-    print("|---|---|---|---|")
+    results: dict[str, list[Run]] = {name: [] for name in configs}
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.hogs)]
+    try:
+        for r in range(args.rounds):
+            for name, run in configs.items():
+                results[name].append(run())
+                x = results[name][-1]
+                print(f"round {r + 1} {name:6s}: missed {x.missed:.3%}, period p99 {x.period_p99_ms:.3f} ms, "
+                      f"max {x.period_max_ms:.3f} ms, work p50 {x.work_us:.0f} us", flush=True)  # fmt: skip
+    finally:
+        for hog in hogs:
+            hog.kill()
+    print(f"\n{args.seconds:g} s runs, {args.rounds} rounds, medians (work {args.work_us:g} us, spin {args.spin:g} s, "
+          f"{args.hogs} CPU-bound programs beside):")  # fmt: skip
+    print("| configuration | missed deadlines | period p99 ms | period max ms | tick work p50 µs |")
+    print("|---|---|---|---|---|")
     for name, runs in results.items():
-        missed = statistics.median(m for m, _, _ in runs)
-        p99 = statistics.median(p for _, p, _ in runs)
-        work = statistics.median(w for _, _, w in runs)
-        print(f"| {name} | {missed:.3%} | {p99:.3f} | {work:.0f} |")
+        m = {key: statistics.median(getattr(x, key) for x in runs) for key in (f.name for f in fields(Run))}
+        figures = f"{m['missed']:.3%} | {m['period_p99_ms']:.3f} | {m['period_max_ms']:.3f} | {m['work_us']:.0f}"
+        print(f"| {name} | {figures} |")
 
 
 if __name__ == "__main__":

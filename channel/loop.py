@@ -2,9 +2,9 @@
 
 Tick k is due at the absolute deadline ``t0 + k * period``: sleeping errors
 never accumulate.  `LoopTimer.wait_next` sleeps with `time.sleep` until
-`spin_s` before the deadline, then spins on the clock (`sleep_then_spin`,
-the one used by every waiting loop of the project), and returns the tick
-index.
+`spin_s` before the deadline (by default 0: to the deadline), then spins on
+the clock (`sleep_then_spin`, the one used by every waiting loop of the
+project), and returns the tick index.
 
 A tick that starts more than `tolerance_s` (half a period) after its
 deadline is *late* and counts as missed.  When the caller is behind by a
@@ -27,7 +27,10 @@ from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-DEFAULT_SPIN_S = 0.0002  # every waiting loop's default: awake (and holding the GIL) when its deadline comes
+# Every waiting loop's default: sleep only.  A real-time thread that spins before each deadline keeps the CPU
+# from normal programs; on a busy machine both nodes then stalled together for tens of ms, with the signature of
+# the kernel's fair server (Linux 6.12 on), which gives normal programs their share (README, "Load").
+DEFAULT_SPIN_S = 0.0
 DEFAULT_HISTORY = 60_000  # one minute at 1 kHz
 
 

@@ -39,7 +39,7 @@ from typing import Any
 
 import zenoh
 
-from channel.realtime import demote_this_thread
+from channel.realtime import demote_this_thread, name_this_thread
 from common import topics
 
 DEFAULT_QUEUE = 4096  # copies waiting at most (about a second of the four streams at 1 kHz)
@@ -142,6 +142,7 @@ class ObserverFeed:
             self._cond.notify()
 
     def _run(self) -> None:
+        name_this_thread(self._thread.name)
         demote_this_thread(OBSERVER_NICE)
         while True:
             with self._cond:

@@ -210,6 +210,13 @@ def demote_this_thread(nice_increment: int) -> None:
         os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + nice_increment)
 
 
+def name_this_thread(name: str) -> None:
+    """The calling thread's name as the OS shows it (`top -H`, `ps -L`, ``/proc/<pid>/task/<tid>/comm``;
+    Linux keeps 15 bytes).  Python 3.11 names only its own thread objects; elsewhere this does nothing."""
+    with contextlib.suppress(OSError), open(f"/proc/self/task/{threading.get_native_id()}/comm", "w") as comm:
+        comm.write(name[:15])
+
+
 def settle_heap() -> None:
     """Collect once, then freeze what survives: objects from start-up are never scanned again."""
     gc.collect()

@@ -15,8 +15,9 @@ latency to the relay is absorbed by the hold.  A message that arrives after
 its release time (transport slower than the delay) goes out at once.
 
 Releasing: one release thread.  It waits on a `threading.Condition`
-until `DEFAULT_SPIN_S` before the earliest head's release time (a new message
-notifies it), then spins on the clock for the rest.  Publishing happens
+until `spin_s` before the earliest head's release time (a new message
+notifies it; `DEFAULT_SPIN_S`, by default to the release time itself), then
+spins on the clock for the rest.  Publishing happens
 outside the lock.  With ``--delay 0`` there is no thread: each valid message
 is forwarded from the subscriber callback (pure pass-through).
 
@@ -54,6 +55,7 @@ import zenoh
 
 from channel.loop import DEFAULT_SPIN_S, spin_until
 from channel.observe import ObserverFeed
+from channel.realtime import name_this_thread
 from channel.relay_queue import DIRECTIONS, Direction, DirectionStats, default_max_queue
 from channel.relay_refusals import KINDS, count_refusal, observer_record
 from channel.zenoh_config import declare_publisher
@@ -283,6 +285,7 @@ class Relay:
         return min(heads) if heads else None
 
     def _release_loop(self) -> None:
+        name_this_thread("relay-release")
         clock = self._clock
         while True:
             with self._cond:

@@ -39,6 +39,11 @@ def zenoh_key(session: str, stream: str) -> str:
     return f"teleop/{_checked(session)}/{NODE_CHUNK}/{stream}"
 
 
+def control_key(session: str, name: str) -> str:
+    """Key of a handshake or run-control message: ``teleop/<session>/@node/control/<name>``."""
+    return zenoh_key(session, f"control/{name}")
+
+
 def observer_key(session: str, stream: str) -> str:
     """Zenoh key of the relay's observer copy of a stream: ``teleop/<session>/observe/<stream>``."""
     return f"teleop/{_checked(session)}/{OBSERVE_CHUNK}/{stream}"

@@ -29,17 +29,13 @@ from typing import Any
 import zenoh
 
 from channel.announce import read_key as read_key_file
-from common import SCHEMA_VERSION, auth, topics
+from common import SCHEMA_VERSION, auth
 from common.errors import TeleopError
+from common.topics import control_key
 
 START_LEAD_S = 0.5  # the master proposes to start this long after now
 HANDSHAKE_RESEND_S = 0.02
 MAX_NONCES = 4096  # seen nonces kept; beyond, those older than the stamp window are forgotten
-
-
-def control_key(session: str, name: str) -> str:
-    """Key of a handshake message: teleop/<session>/control/<name>."""
-    return topics.zenoh_key(session, f"control/{name}")
 
 
 class Control:

@@ -18,6 +18,7 @@ from typing import Any
 
 from msgpack import packb, unpackb
 
+from channel.realtime import name_this_thread
 from runtime.mcap_schemas import plain_state, schema_name
 from runtime.mcap_writer import Recorder
 
@@ -64,6 +65,7 @@ class RecorderThread:
         self.queue.put(("raw", topic, payload, log_ns))
 
     def _run(self) -> None:
+        name_this_thread(self._thread.name)
         rec = self._recorder
         with contextlib.suppress(OSError, AttributeError):  # Linux: nice is per thread; the loop comes first
             tid = threading.get_native_id()

@@ -13,6 +13,8 @@ import threading
 
 import zenoh
 
+from channel.realtime import name_this_thread
+
 IDLE_WAIT_S = 0.002  # the sender puts anyway when the loop has not slept for this long
 
 
@@ -31,6 +33,7 @@ class SenderThread:
         self.queue.put(payload)
 
     def _run(self) -> None:
+        name_this_thread(self._thread.name)
         put, get, idle = self._pub.put, self.queue.get, self._idle
         while True:
             payload = get()

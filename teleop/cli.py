@@ -45,11 +45,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="teleop", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
-    from teleop import bag_cli, experiment_cli, live_cli
+    from teleop import bag_cli, estop, experiment_cli, live_cli
 
     experiment_cli.add_parsers(sub)
     bag_cli.add_parsers(sub)
-    live_cli.add_estop_parser(sub)
+    estop.add_parser(sub)
 
     for name, text in (
         ("master", "run the master node (python -m master_node; see teleop master --help)"),
@@ -85,13 +85,20 @@ def check_numbers(args: argparse.Namespace) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv and argv[0] == "estop":  # before the parser's imports: on a busy machine they take seconds
+    if argv and argv[0] == "estop":  # its own parser: no other verb's imports (on a busy machine they take seconds)
         from channel.realtime import urgent
 
         urgent("teleop estop")
+        from teleop.estop import add_arguments
+
+        return run(add_arguments(argparse.ArgumentParser(prog="teleop estop")).parse_args(argv[1:]))
     if argv and argv[0] in DELEGATED:
         return _delegate(argv[0], argv[1:])
-    args = build_parser().parse_args(argv)
+    return run(build_parser().parse_args(argv))
+
+
+def run(args: argparse.Namespace) -> int:
+    """A parsed verb's handler, with the one-line answers to user mistakes (exit 2) and to a closed stdout."""
     try:
         check_numbers(args)
         code: Any = args.func(args)

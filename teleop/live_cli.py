@@ -1,4 +1,4 @@
-"""The live-run verbs of the `teleop` command: up (the three processes, then the report), estop, report.
+"""The live-run verbs of the `teleop` command: up (the three processes, then the report) and report.
 
 Each handler returns the exit code; user mistakes raise `TeleopError` (one line, exit 2).
 """
@@ -13,52 +13,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from channel.loop import DEFAULT_SPIN_S
 from common.errors import TeleopError
 from common.params import CONTROLLERS, ENVIRONMENTS
-from teleop.access import RunAccess, add_run_args, apply_run
-
-
-def _estop(args: argparse.Namespace) -> int:
-    """Publish teleop/<session>/control/estop a few times; the nodes go to e-stop until the run ends.
-
-    With ``--key FILE`` the message is signed (HMAC-SHA256, `common.auth`): nodes started with
-    ``--estop-key`` obey only a signed one.  The same signed message is repeated (one nonce).
-    `teleop.cli.main` has already put the process at real-time priority (`channel.realtime.urgent`).
-    """
-    import secrets
-    import time
-
-    import zenoh
-
-    from channel.zenoh_config import DEFAULT_ENDPOINT, config_from_args
-    from common import SCHEMA_VERSION, auth
-    from runtime.control import control_key, read_key
-
-    apply_run(args, "estop")
-    if args.listen is None and args.connect is None and args.zenoh_config is None:
-        args.connect = [DEFAULT_ENDPOINT]
-    if args.zenoh_mode is None and args.zenoh_config is None and args.listen is None:
-        args.zenoh_mode = "client"
-    key = read_key(args.key, "--key")
-    fields = {"v": SCHEMA_VERSION, "role": "estop", "session": args.session, "t_ns": time.time_ns()}
-    fields["nonce"] = secrets.token_hex(16)
-    message = fields if key is None else auth.sign(key, fields)
-    try:
-        expr = control_key(args.session, "estop")
-        session = zenoh.open(config_from_args(args))
-    except (ValueError, zenoh.ZError) as exc:
-        raise TeleopError(f"cannot send the e-stop: {exc}") from exc
-    try:
-        pub = session.declare_publisher(expr, encoding=zenoh.Encoding.APPLICATION_JSON)
-        payload = json.dumps(message).encode()
-        for _ in range(args.repeat):
-            pub.put(payload)
-            time.sleep(0.01)
-        pub.undeclare()
-    finally:
-        session.close()
-    print(f"e-stop sent on {expr} ({args.repeat} times, {'signed' if key is not None else 'unsigned'})")
-    return 0
+from teleop.access import RunAccess
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -134,6 +92,7 @@ def run_access(session: str, port: int, secured: dict[str, Path] | None, key: st
 
 
 def _up(args: argparse.Namespace) -> int:
+    from teleop.estop import from_console
     from teleop.report import report
     from teleop.up import events_line, free_port, up
 
@@ -166,9 +125,10 @@ def _up(args: argparse.Namespace) -> int:
     if secured is not None:
         print(f"teleop up: secured (Zenoh usrpwd, the session's ACL, signed control); credentials in "
               f"{out / SECURE_DIR}", flush=True)  # fmt: skip
-    print(f"teleop up: e-stop: teleop estop --run {out}; live view: teleop view --run {out} (or --session {session} "
-          f"--connect {access.endpoint}{'' if secured is None else ' and the files in ' + str(out / SECURE_DIR)})",
-          flush=True)  # fmt: skip
+    here = "type e and Enter here, or " if from_console(out, sys.stdin) is not None else ""
+    files = "" if secured is None else f" and the files in {out / SECURE_DIR}"
+    print(f"teleop up: e-stop: {here}teleop estop --run {out}; live view: teleop view --run {out} (or --session "
+          f"{session} --connect {access.endpoint}{files})", flush=True)  # fmt: skip
     viewer = None
     if args.view:
         from teleop.view import spawn_beside
@@ -213,18 +173,6 @@ def _up(args: argparse.Namespace) -> int:
     return 1 if bad else (130 if result["interrupted"] else 0)
 
 
-def add_estop_parser(sub: Any) -> None:
-    """The estop verb's subparser, on the `teleop` command's subparsers."""
-    from channel.zenoh_config import add_zenoh_args
-
-    es = sub.add_parser("estop", help="emergency stop of a live run: both nodes hold / zero torque until it ends")
-    add_run_args(es, "e-stop credentials and key")
-    es.add_argument("--repeat", type=int, default=5, help="publish this many times, 10 ms apart")
-    es.add_argument("--key", default=None, metavar="FILE", help="sign with this key (the nodes' --control-key)")
-    add_zenoh_args(es)
-    es.set_defaults(func=_estop)
-
-
 def add_parsers(sub: Any) -> None:
     """The up and report verbs' subparsers, on the `teleop` command's subparsers."""
     u = sub.add_parser("up", help="relay, slave and master as three processes on loopback, then the report")
@@ -245,7 +193,7 @@ def add_parsers(sub: Any) -> None:
     )  # fmt: skip
     u.add_argument(
         "--spin", type=float, default=None,
-        help="each node spins this long before a deadline (s; default the nodes' 0.0002; 0 = sleep only)",
+        help=f"each node spins this long before a deadline (s; default the nodes' {DEFAULT_SPIN_S:g}: sleep only)",
     )  # fmt: skip
     u.add_argument(
         "--control-key", default=None, metavar="FILE",

@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from channel.loop import percentile  # noqa: E402
 from common.simulator import Trace  # noqa: E402
 
 
@@ -114,7 +115,8 @@ def plot_delays(delays_ms: dict[str, np.ndarray], path: Path) -> Path:
     for ax, (name, d) in zip(axes[0], delays_ms.items(), strict=True):
         if len(d):
             ax.hist(d, bins=200, log=True)
-            p50, p99 = np.percentile(d, [50, 99])
+            ordered = sorted(d.tolist())
+            p50, p99 = percentile(ordered, 50), percentile(ordered, 99)  # as `teleop report` gives them
             ax.set_title(f"{name}: p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {d.max():.2f} ms", fontsize=9)
         ax.set_xlabel("one-way delay (ms)")
         ax.set_ylabel("messages")

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from channel.loop import percentile
 from common import grades, metrics, reference, topics
 from common.delay import delay_steps
 from common.evaluation import fuzzy_shares
@@ -285,9 +286,7 @@ def delivery(run_dir: str | Path, late_ms: float | None = None) -> dict[str, dic
         bound_ms = late_ms if late_ms is not None else _watchdog_ms(d / receiver)
         late = int(np.sum(delays > nominal_ms + bound_ms)) if ok and math.isfinite(nominal_ms) else 0
 
-        def pct(q: float, v: np.ndarray = delays, ok: bool = ok) -> float:
-            return float(np.percentile(v, q)) if ok else math.nan
-
+        ordered = sorted(delays.tolist())  # for the project's one percentile (nan when empty)
         by_reason: dict[str, int] = {}
         for reason in rejected.values():
             by_reason[reason] = by_reason.get(reason, 0) + 1
@@ -303,8 +302,8 @@ def delivery(run_dir: str | Path, late_ms: float | None = None) -> dict[str, dic
             "late_threshold_ms": bound_ms,
             "duplicates": len(got) - len(set(got)),
             "out_of_order": int(np.sum(np.diff(got) <= 0)) if len(got) > 1 else 0,
-            "delay_p50_ms": pct(50),
-            "delay_p99_ms": pct(99),
+            "delay_p50_ms": percentile(ordered, 50),
+            "delay_p99_ms": percentile(ordered, 99),
             "delay_max_ms": float(delays.max()) if ok else math.nan,
             "delay_min_ms": float(delays.min()) if ok else math.nan,
         }

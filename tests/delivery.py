@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import statistics
 from pathlib import Path
 
+from channel.loop import percentile
 from common import topics
 from common.codec import decode
 from teleop import mcap_log
@@ -13,11 +13,6 @@ from teleop import mcap_log
 def seq_log(path: Path, topic: str) -> list[tuple[int, int, int]]:
     """(seq, log ns, publish ns) per message of a topic, straight from the file."""
     return [(decode(r.payload).seq, r.log_time_ns, r.publish_time_ns) for r in mcap_log.read_messages(path, topic)]
-
-
-def percentile(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(q / 100 * len(ordered)))]
 
 
 def check_delivery(out: Path, delay_s: float, duration_s: float) -> dict[str, dict[str, float]]:
@@ -40,9 +35,9 @@ def check_delivery(out: Path, delay_s: float, duration_s: float) -> dict[str, di
         sent_bytes = [r.payload for r in mcap_log.read_messages(out / f"{sender}.mcap", sent)]
         got_bytes = [r.payload for r in mcap_log.read_messages(out / f"{receiver}.mcap", delivered)]
         assert sent_bytes == got_bytes
-        delays = [(log - pub) / 1e6 for _, log, pub in rx]  # receive time - sender's stamp
+        delays = sorted((log - pub) / 1e6 for _, log, pub in rx)  # receive time - sender's stamp
         f = {
-            "p50": statistics.median(delays),
+            "p50": percentile(delays, 50),  # the percentile `teleop report` and the retries judge by
             "p99": percentile(delays, 99),
             "max": max(delays),
             "min": min(delays),

@@ -33,8 +33,9 @@ The delay tail depends on the machine's load: the three processes take
 about 60 % of the two vCPUs, and with other work running (another run, a
 build) the p99 grows to 5-20 ms while loss stays zero and the tracking
 figures stay within the tolerances; a stall of the whole machine (CI once
-showed 50 ms in all three processes at once, 2 % of the ticks missed) lifts it
-past 3 ms on its own.  A run with more than 5 % of the ticks missed, or the p99 or the median
+showed 50 ms in all three processes at once, 2 % of the ticks missed: the
+length of the kernel's fair-server budget for normal programs, README "Load")
+lifts it past 3 ms on its own.  A run with more than 5 % of the ticks missed, or the p99 or the median
 past its bound, is therefore repeated, up to three runs, and the least
 disturbed one is judged, bounds included (`tests/retries.py`); only if every
 run was disturbed and the machine's floor measured then is off too (a bare
@@ -90,18 +91,6 @@ def run_up(out: Path, controller: str = "aflc1") -> float:
 LiveRunDir = tuple[Path, float]  # the judged run's directory and the wall time of its `teleop up`
 Judged = tuple[str, Path, float, Excuse]  # controller, the judged run, its wall time, why timing is not judged
 CONTROLLERS = ["aflc1", "aflcp", "tdpa"]  # aflcp, tdpa: the power messages and the passivity layer
-TAIL_OPEN = {  # controller -> why its tail is a known miss (non-strict)
-    "aflcp": "open in issue 9 (tick budget): with aflcp's PC and robust law in numpy, the CI run of 2026-12-15 "
-    "had the one-way delay p99 3.5-3.7 ms over the delay (bound 3 ms) in all three attempts, at 240-280 us of "
-    "tick work; compiled (2026-12-21), the slave's tick work was 218 us and the p99 +1.8 to +2.4 ms in three "
-    "runs alone, XPASS in that day's full suite; kept until a CI run on the compiled port confirms it"
-}
-MEDIAN_OPEN = {  # controller -> why its median is a known miss (non-strict)
-    "aflcp": "open in issue 9 (tick budget): with aflcp's PC and robust law in numpy, two full-suite runs "
-    "(2026-12-15) had the judged delay median 1.12 and 1.59 ms over the delay (bound 1 ms); compiled "
-    "(2026-12-21), +0.32 to +0.67 ms in three runs alone, XPASS in that day's full suite; kept until a CI run "
-    "on the compiled port confirms it"
-}
 TRACK_OPEN = {  # controller -> why its tracking check is a known miss (non-strict)
     "tdpa": "open in issue 11: tdpa's live run tracks the simulator's in rms (position 0.3725, 0.3695, 0.3632 "
     "against 0.3720 rad in three runs of 2026-12-22), but its 5 s bounded-run flag sits at the envelope rule's "
@@ -131,8 +120,6 @@ def test_the_delay_tail_stays_within_its_bound(judged: Judged, request: pytest.F
     # 1 kHz loops on a loopback: a message is late by a few ticks at most, however long the delay
     controller, out, _, excuse = judged
     excuse.apply(request)
-    if controller in TAIL_OPEN:
-        request.applymarker(pytest.mark.xfail(strict=False, reason=TAIL_OPEN[controller]))
     for f in check_delivery(out, DELAY_S, DURATION_S).values():
         assert f["p99"] - DELAY_S * 1e3 < P99_TOL_MS
 
@@ -141,8 +128,6 @@ def test_the_delay_median_is_the_delay(judged: Judged, request: pytest.FixtureRe
     # the relay holds each message to its stamp + the delay: only the hop from the relay is added
     controller, out, _, excuse = judged
     excuse.apply(request)
-    if controller in MEDIAN_OPEN:
-        request.applymarker(pytest.mark.xfail(strict=False, reason=MEDIAN_OPEN[controller]))
     for f in check_delivery(out, DELAY_S, DURATION_S).values():
         assert abs(f["p50"] - DELAY_S * 1e3) < MEDIAN_TOL_MS
 

@@ -257,9 +257,7 @@ def run_flooded(out: Path) -> tuple[subprocess.CompletedProcess[str], dict[str, 
     port, session = free_port(), f"flood{os.getpid()}"
     cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", str(DURATION_S), "--delay", str(DELAY_S)]
     cmd += ["--controller", "aflc1", "--env", "hard", "--out", str(out), "--quiet"]
-    # Sleep-only waits: the nodes' default 0.2 ms real-time spin takes the CPU from the flooder (a normal
-    # process on the same two cores), which then reaches only ~1,500 messages a second, not 10x the rate.
-    cmd += ["--port", str(port), "--session", session, "--spin", "0"]
+    cmd += ["--port", str(port), "--session", session]
     cmd += ["--insecure"]  # the nodes' own defence: under the default ACL no flood reaches them (test_up_secure.py)
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

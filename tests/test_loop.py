@@ -47,14 +47,28 @@ def test_first_tick_waits_for_a_future_start() -> None:
 
 
 def test_deadlines_are_absolute_and_do_not_drift() -> None:
-    """Each sleep oversleeps 0.1 ms; with relative sleeps 10 000 ticks would drift by 1 s."""
+    """Each sleep oversleeps 0.1 ms, which a 0.2 ms spin absorbs; relative sleeps would drift 1 s in 10 000 ticks."""
     clock = FakeClock(oversleep_ns=100_000)
-    timer = make_timer(clock)
+    timer = make_timer(clock, spin_s=0.0002)
     for k in range(10_000):
         assert timer.wait_next() == k
         lateness = clock.t - k * MS
         assert 0 <= lateness < 10_000, f"tick {k} started {lateness} ns after its deadline"
         clock.work(300_000)
+    assert timer.stats().missed == 0
+
+
+def test_the_default_wait_sleeps_to_the_deadline_without_spinning() -> None:
+    """A real-time loop that spins keeps the CPU from normal programs, and the kernel's fair server then
+    preempts it for tens of ms: by default the timer sleeps to the deadline and reads the clock a few times."""
+    clock = FakeClock(read_ns=1_000)
+    timer = LoopTimer(0.001, start_ns=0, clock_ns=clock, sleep=clock.sleep)
+    reads_before = clock.t
+    for _ in range(100):
+        timer.wait_next()
+        clock.work(300_000)
+    reads_per_tick = (clock.t - reads_before - 100 * 300_000 - sum(round(x * 1e9) for x in clock.sleeps)) / 1_000 / 100
+    assert reads_per_tick < 10, f"{reads_per_tick} clock reads per tick: the timer spun"
     assert timer.stats().missed == 0
 
 
@@ -148,7 +162,7 @@ def test_invalid_period_is_rejected() -> None:
 
 
 def test_real_clock_keeps_a_1khz_period() -> None:
-    """On the real clock the median period is 1 ms to within 50 us (sleep then spin), in a thread scheduled
+    """On the real clock the median period is 1 ms to within 50 us (the default sleep-only wait), in a thread scheduled
     as a node's loop is (SCHED_FIFO 10 where permitted): at normal priority, programs busy on every core
     take the CPU for a scheduler slice of milliseconds whenever they like."""
     done: dict[str, object] = {}

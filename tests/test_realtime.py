@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from channel.realtime import LOWEST_RT_PRIORITY, demote_this_thread, make_realtime, urgent
+from channel.realtime import LOWEST_RT_PRIORITY, demote_this_thread, make_realtime, name_this_thread, urgent
 from teleop.up import free_port
 from tests.live_peers import REPO, client
 
@@ -57,20 +57,43 @@ def test_an_urgent_command_runs_above_normal_programs_and_below_every_loop() -> 
 
 
 def test_teleop_estop_asks_to_be_urgent_before_it_parses(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The request comes first: on a loaded machine the parser's imports alone took seconds."""
-    from teleop import cli
+    """The request comes first, and the e-stop builds its own parser, never every verb's (their imports)."""
+    from teleop import cli, estop
 
     calls: list[str] = []
 
-    def parser_built() -> None:
-        calls.append("parser")
+    def parser_built(parser: object) -> None:
+        calls.append("estop parser")
         raise SystemExit(0)  # the order is what is under test, not the e-stop
 
     monkeypatch.setattr("channel.realtime.urgent", calls.append)
-    monkeypatch.setattr(cli, "build_parser", parser_built)
+    monkeypatch.setattr(estop, "add_arguments", parser_built)
+    monkeypatch.setattr(cli, "build_parser", lambda: calls.append("every verb's parser"))
     with pytest.raises(SystemExit):
         cli.main(["estop", "--session", "x"])
-    assert calls == ["teleop estop", "parser"]
+    assert calls == ["teleop estop", "estop parser"]
+
+
+def test_the_estop_process_imports_no_numpy_and_no_controller() -> None:
+    """A busy machine gives a starting process little CPU: the stop imports only what sending needs."""
+    code = "import sys, teleop.cli, teleop.estop; print([m for m in ('numpy', 'common.params') if m in sys.modules])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="thread names through /proc are Linux's")
+def test_a_named_thread_shows_its_name_to_the_os_cut_to_15_bytes() -> None:
+    """`top -H` and `ps -L` tell a node's recorder from its sender only by the name the OS holds."""
+    seen: list[str] = []
+
+    def work() -> None:
+        name_this_thread("recorder-master-and-more")
+        seen.append(Path(f"/proc/self/task/{threading.get_native_id()}/comm").read_text().strip())
+
+    t = threading.Thread(target=work)
+    t.start()
+    t.join()
+    assert seen == ["recorder-master"]
 
 
 def test_a_bookkeeping_thread_of_a_normal_process_gets_more_nice() -> None:

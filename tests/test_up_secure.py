@@ -48,7 +48,7 @@ class Attack:
     flood_seconds: float
     copies_seen: int
     estop_returncode: int
-    estop_done_s: float  # when `teleop estop` returned, from the first copy seen
+    estop_started_ns: int  # wall clock when `teleop estop` was started (the nodes stamp their transitions on it)
 
 
 def _attack(out: Path, endpoint: str, session: str) -> Attack:
@@ -72,6 +72,7 @@ def _attack(out: Path, endpoint: str, session: str) -> Attack:
         if not seen.wait(30.0):
             raise AssertionError("the observer saw no copy: the run did not start")
         started = time.monotonic()
+        estop_started_ns = time.time_ns()
         cmd = [sys.executable, "-m", "teleop.cli", "estop", "--run", str(out)]  # the run's access file
         # started first, then the flood: it sends once its interpreter is up, during the flood or after it
         # (on a loaded machine its start takes seconds, and it must land well before the run ends)
@@ -84,12 +85,11 @@ def _attack(out: Path, endpoint: str, session: str) -> Attack:
         refused_s = time.monotonic() - started
         sent, took = flood(observer, session, FLOOD_S)
         estop.communicate(timeout=30)
-        estop_done_s = time.monotonic() - started
-        print(f"\nanonymous refused at {refused_s:.2f} s; flood {took:.2f} s; e-stop done at {estop_done_s:.2f} s")
+        print(f"\nanonymous refused at {refused_s:.2f} s; flood {took:.2f} s")
     finally:
         sub.undeclare()
         observer.close()
-    return Attack(anonymous_refused, sent, took, len(copies), estop.returncode, estop_done_s)
+    return Attack(anonymous_refused, sent, took, len(copies), estop.returncode, estop_started_ns)
 
 
 @pytest.fixture(scope="module")
@@ -140,10 +140,13 @@ def test_the_observer_still_gets_the_relays_copies(secured: tuple[Path, dict[str
 
 
 def test_the_secured_estop_stops_both_nodes(secured: tuple[Path, dict[str, Any], Attack]) -> None:
-    """`teleop estop --run DIR`, as `teleop up` prints it: the estop user and the run's key reach both nodes."""
+    """`teleop estop --run DIR`, as `teleop up` prints it: the estop user and the run's key reach both nodes
+    during the flood or after it, while the run still goes (a stop that lands after the run ends is no stop)."""
     _, summaries, attack = secured
     assert attack.estop_returncode == 0
-    assert attack.estop_done_s < DURATION_S - 1.0, "the e-stop was sent too late to judge"
     for role in ("master", "slave"):
-        assert summaries[role]["final_mode"] == "estop", role
+        to_estop = [t for t in summaries[role]["safety_transitions"] if t["to"] == "estop"]
+        assert summaries[role]["final_mode"] == "estop" and len(to_estop) == 1, role
+        after_s = (to_estop[0]["t_ns"] - attack.estop_started_ns) / 1e9
+        print(f"{role} in e-stop {after_s:.2f} s after teleop estop started")
         assert json.dumps(summaries[role]["control_rejected"]) == "{}", role

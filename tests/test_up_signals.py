@@ -12,12 +12,15 @@
   downs it never showed).
 - A standalone node asks for SCHED_FIFO by default and says in one line when
   it is refused.
+- On a terminal, ``e`` and Enter in `teleop up`'s own console send the run's
+  signed e-stop: no process has to start on a machine the run keeps busy.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import pty
 import shutil
 import signal
 import subprocess
@@ -52,10 +55,12 @@ def ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def start_up(out: Path, duration_s: float, sigint_ignored: bool = False) -> subprocess.Popen[str]:
+def start_up(
+    out: Path, duration_s: float, sigint_ignored: bool = False, stdin: int | None = None
+) -> subprocess.Popen[str]:
     cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", repr(duration_s), "--delay", "0.1"]
     cmd += ["--out", str(out)]
-    return subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    return subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=stdin,
                             preexec_fn=ignore_sigint if sigint_ignored else None)  # fmt: skip
 
 
@@ -171,6 +176,45 @@ def test_teleop_up_shows_each_safety_event_as_it_happens_and_counts_them(tmp_pat
         assert events[role]["link down"] >= 1, f"{role}: the relay's stop was not seen"
         assert sum(1 for line in shown if f": {role}: " in line) == len(to)
     assert "safety events: master " in stdout
+
+
+def test_e_and_enter_in_teleop_ups_terminal_stop_both_nodes(tmp_path: Path) -> None:
+    """The console's e-stop is the run's own signed one: both nodes obey it, and refuse nothing."""
+    out = tmp_path / "up"
+    terminal, console = pty.openpty()  # `teleop up`'s stdin is a terminal, as in an interactive shell
+    up = start_up(out, 6.0, stdin=console)
+    os.close(console)
+    try:
+        wait_live(up, out)
+        typed_ns = time.time_ns()
+        os.write(terminal, b"e\n")
+        stdout, stderr = up.communicate(timeout=90)
+    finally:
+        os.close(terminal)
+        if up.poll() is None:
+            up.kill()
+            up.communicate()
+    assert "type e and Enter here" in stdout
+    assert "e-stop sent on " in stdout and "(5 times, signed)" in stdout
+    for role in ("master", "slave"):
+        log = (out / f"{role}.log").read_text()
+        summary = json.loads([x for x in log.splitlines() if x.startswith("{")][-1])
+        to_estop = [t for t in summary["safety_transitions"] if t["to"] == "estop"]
+        assert summary["final_mode"] == "estop" and len(to_estop) == 1, role
+        assert summary["control_rejected"] == {}, role
+        print(f"{role} in e-stop {(to_estop[0]['t_ns'] - typed_ns) / 1e6:.1f} ms after the line was typed")
+
+
+def test_teleop_up_without_a_terminal_never_reads_its_stdin(tmp_path: Path) -> None:
+    """A script's pipe is not a console: nothing read from it, no prompt for it."""
+    from teleop.estop import from_console
+
+    read, write = os.pipe()
+    with os.fdopen(read) as stream, os.fdopen(write, "w") as feed:
+        feed.write("e\n")
+        feed.flush()
+        assert from_console(tmp_path, stream) is None
+        assert stream.readline() == "e\n"  # still there: nobody took it
 
 
 @pytest.mark.skipif(shutil.which("setpriv") is None or os.geteuid() != 0, reason="needs setpriv and root")

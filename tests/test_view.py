@@ -198,14 +198,12 @@ def _run_with_view(out: Path, where: Path) -> dict:
 
 @pytest.mark.xfail(
     strict=False,
-    reason="open in issue 12: the run with the view needs more real-time CPU than the kernel's RT throttling allows "
-    "(kernel.sched_rt_runtime_us 950000 of each 1 s; dmesg: 'RT throttling activated'): in a 15 s `teleop up --view` "
-    "(2026-12-21) the relay used 53 %, each node 59 % and the view 8 % of a CPU, all SCHED_FIFO, some 180 % of the "
-    "2 CPUs, and the nodes' delay p99 was +43 to +63 ms over the delay in nine attempts (+46 to +48 ms in three on "
-    "the commit before the compiled AFLC). With the throttling off (-1) it was +4.3 to +4.8 ms (bound 3 ms) and the "
-    "view, at SCHED_FIFO 1 below the nodes, served 3-38 messages/s instead of 50; on 2026-12-22 (throttling off, "
-    "alone) +17.1, +5.6 and +4.1 ms with the view at 16, 50 and 0 messages/s (its own log: 163 polls in a run "
-    "where it kept up with 358), XPASS in the full suite of 2026-12-21 and XFAIL in that of 2026-12-22",
+    reason="open in issue 12: the run with the view keeps most of the two CPUs in real-time threads (2026-12-21, "
+    "15 s: relay 53 %, each node 59 %, the view 8 % of a CPU). Under the kernel's RT throttling (sched_rt_runtime_us "
+    "950000) the nodes' delay p99 was +43 to +63 ms in nine attempts; with it off and the nodes' 0.2 ms spin, +4.1 "
+    "to +17.1 ms alone (2026-12-22). Sleep-only (the default since 2026-12-23) it passed alone in 3 of 3 runs (the "
+    "judged attempt's p99 +1.7 to +2.5 ms, 50 messages/s), but not beside two CPU-bound programs in that day's "
+    "full suite",
 )
 def test_teleop_view_beside_a_live_run_serves_typed_channels_at_its_rate_and_leaves_delivery_unchanged(tmp_path):
     """The operator watches the run in Foxglove; the view must not cost the nodes a message."""
