@@ -10,7 +10,7 @@
 #   DELAY       the relay's one-way delay in s      (0.25)
 #   SESSION     Zenoh session and run directory     (compose)
 #   RT_PRIORITY SCHED_FIFO priority of each process (10; 0 = normal scheduling)
-#   SPIN        each node spins this long before a deadline, s (0.0002; 0 = sleep only)
+#   SPIN        each node spins this long before a deadline, s (0: sleep only, the nodes' default)
 #   TELEOP_RUNS host directory mounted at /runs     (../runs, i.e. the repo's runs/)
 #   TELEOP_UID, TELEOP_GID  owner of the files written (0:0; e.g. TELEOP_UID=$(id -u) TELEOP_GID=$(id -g))
 #   TELEOP_IMAGE  image name (teleop-aflc:local); TELEOP_BASE, TELEOP_OFFLINE: build arguments
@@ -73,7 +73,7 @@ services:
       - --connect-timeout=30
       - --wait=60
       - --rt-priority=${RT_PRIORITY:-10}
-      - --spin=${SPIN:-0.0002}
+      - --spin=${SPIN:-0}
       - --out=/runs/${SESSION:-compose}
 
   master:
@@ -90,7 +90,7 @@ services:
       - --connect-timeout=30
       - --wait=60
       - --rt-priority=${RT_PRIORITY:-10}
-      - --spin=${SPIN:-0.0002}
+      - --spin=${SPIN:-0}
       - --out=/runs/${SESSION:-compose}
 
 networks:
