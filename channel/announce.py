@@ -37,6 +37,7 @@ import zenoh
 
 from common import SCHEMA_VERSION, auth, topics
 from common.clock import ClockExchange
+from common.errors import KeyFileError
 
 RELAY_KEY = "control/relay"
 DELAY_NAME = "relay/delay"  # the signed name of a delay answer
@@ -80,13 +81,14 @@ def clock_key(role: str) -> str:
 
 
 def read_key(path: str | None, option: str = "--control-key") -> bytes | None:
-    """The control key of a key file (None: no file given); ValueError naming `option` for a bad file."""
+    """The control key of a key file (None: no file given); a bad file is a `KeyFileError` naming `option`
+    (a ValueError for the relay's checks, a TeleopError for the tools' one-line answer)."""
     if path is None:
         return None
     try:
         return auth.parse_key(Path(path).read_text())
     except (OSError, ValueError) as exc:
-        raise ValueError(f"{option} {path}: {getattr(exc, 'strerror', None) or exc}") from None
+        raise KeyFileError(f"{option} {path}: {getattr(exc, 'strerror', None) or exc}") from None
 
 
 def add_relay_key_arg(parser: Any) -> None:

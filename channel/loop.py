@@ -28,8 +28,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 # Every waiting loop's default: sleep only.  A real-time thread that spins before each deadline keeps the CPU
-# from normal programs; on a busy machine both nodes then stalled together for tens of ms, with the signature of
-# the kernel's fair server (Linux 6.12 on), which gives normal programs their share (README, "Load").
+# from normal programs; on a busy machine both nodes then stalled together, with the signature of the kernel's
+# fair server (Linux 6.12 on), which gives normal programs their share (README, "Load").
 DEFAULT_SPIN_S = 0.0
 DEFAULT_HISTORY = 60_000  # one minute at 1 kHz
 

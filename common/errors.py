@@ -9,6 +9,10 @@ class TeleopError(Exception):
     """Base of every error this project raises on purpose."""
 
 
+class KeyFileError(TeleopError, ValueError):
+    """A control-key file that cannot be read or holds no valid key (one line, exit 2)."""
+
+
 class MessageError(TeleopError, ValueError):
     """A received payload is not a valid message of the current schema; `reason` says which defect."""
 

@@ -28,9 +28,7 @@ from typing import Any
 
 import zenoh
 
-from channel.announce import read_key as read_key_file
 from common import SCHEMA_VERSION, auth
-from common.errors import TeleopError
 from common.topics import control_key
 
 START_LEAD_S = 0.5  # the master proposes to start this long after now
@@ -215,11 +213,3 @@ def handshake(control: Control, stop: threading.Event, timeout_s: float, lead_s:
         control.changed.clear()
         control.changed.wait(HANDSHAKE_RESEND_S if control.peer_hello.is_set() else 0.05)
     return None
-
-
-def read_key(path: str | None, option: str = "--control-key") -> bytes | None:
-    """The control key of a key file (None: no file given); a bad file is a TeleopError naming `option`."""
-    try:
-        return read_key_file(path, option)
-    except ValueError as exc:
-        raise TeleopError(str(exc)) from None

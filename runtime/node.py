@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from channel.announce import RELAY_KEY, RelayDelay, ask
+from channel.announce import RELAY_KEY, RelayDelay, ask, read_key
 from channel.realtime import CpuUsage, GcWatch, cpu_usage, prepare_process, settle_heap
 from channel.relay import MAX_AGE_MARGIN_S
 from channel.zenoh_config import DEFAULT_ENDPOINT, config_from_args, declare_publisher
@@ -38,7 +38,7 @@ from common.validation import Limits
 from runtime import VERSION
 from runtime.clock import synchronise
 from runtime.config import setup_to_dict
-from runtime.control import Control, handshake, read_key
+from runtime.control import Control, handshake
 from runtime.inbox import Inbox, InboxCounts
 from runtime.loop import LoopFigures, Streams, run_loop
 from runtime.node_options import node_parser, setup_from_args

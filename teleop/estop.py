@@ -62,10 +62,7 @@ def send(args: argparse.Namespace) -> int:
         args.connect = [DEFAULT_ENDPOINT]
     if args.zenoh_mode is None and args.zenoh_config is None and args.listen is None:
         args.zenoh_mode = "client"
-    try:
-        key = read_key(args.key, "--key")
-    except ValueError as exc:
-        raise TeleopError(str(exc)) from None
+    key = read_key(args.key, "--key")
     try:
         expr = topics.control_key(args.session, "estop")
         session = zenoh.open(config_from_args(args))

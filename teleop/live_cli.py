@@ -41,10 +41,10 @@ def _report(args: argparse.Namespace) -> int:
 
 def _check_up(args: argparse.Namespace) -> None:
     """Everything `teleop up` can check before it starts a process: the scenario, the numbers, the port."""
+    from channel.announce import read_key
     from channel.relay_cli import check_listen_free
     from common.clock import check_injected_s
     from runtime.config import build_setup, scenario_with_sets
-    from runtime.control import read_key
 
     scenario = scenario_with_sets(args.scenario, args.set)
     build_setup(args.controller, args.env, args.delay, args.duration, args.amplitude, None, scenario)

@@ -46,12 +46,13 @@ from pathlib import Path
 
 import zenoh
 
+from channel.announce import read_key
 from channel.loop import DEFAULT_SPIN_S, sleep_then_spin
 from channel.realtime import prepare_process
 from channel.zenoh_config import DEFAULT_ENDPOINT, add_zenoh_args, declare_publisher
 from common import topics
 from common.errors import TeleopError
-from runtime.control import Control, read_key
+from runtime.control import Control
 from runtime.node import open_session
 from teleop import replay_master
 from teleop.files import checked_mcap
