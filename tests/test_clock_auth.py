@@ -60,7 +60,10 @@ def test_forged_clock_replies_are_refused_and_do_not_shift_the_estimate(
         announcement.undeclare()
     assert replies.refused == {("unsigned" if forger_key is None else "bad_mac"): 8}
     assert len(replies.exchanges) == 8  # the relay's, every one
-    assert estimate is not None and abs(estimate.offset_ns) < 1_000_000  # one clock: 0, not the forger's 1 s
+    # One clock: the true offset, 0, lies within the estimate's bound (half the best round trip, by causality)
+    # however slow the exchange was, and that bound is far tighter than the forger's 1 s.
+    assert estimate is not None and abs(estimate.offset_ns) <= estimate.uncertainty_ns + 1
+    assert estimate.uncertainty_ns < SHIFT_NS // 10
 
 
 def test_a_signed_reply_replayed_for_another_query_is_refused(
