@@ -15,9 +15,11 @@ zero loss of the genuine messages both ways (`tests/delivery.py`), both nodes
 end in run mode, and the relay refused each forgery by its reason.  A run
 whose loops missed over 5 % of their ticks is repeated once (`tests/retries.py`);
 what no load excuses (the forgeries refused, every message received genuine,
-byte-identical and in order) is asserted on every run, and loss and the end
-in run mode only when the machine was at its floor (an overloaded relay
-refuses genuine messages as too old, rightly).
+byte-identical and in order) is asserted on every run; loss, the end in run
+mode, and the future stamp's reason only when the machine was at its floor
+(an overloaded relay refuses genuine messages as too old, rightly, and a
+forger's put that reached the relay 0.5 s late is no longer ahead: its seq,
+seen by then, is refused as a duplicate).
 """
 
 from __future__ import annotations
@@ -111,11 +113,13 @@ def judge(out: Path, relay: dict[str, Any], excuse: Excuse, request: pytest.Fixt
     """The judged run of `least_disturbed_run` (its processes exited 0)."""
     streams = read_streams(out)
     check_integrity(streams, DELAY_S)
-    for d in ("m2s", "s2m"):
+    for d in ("m2s", "s2m"):  # both forgeries refused (check_integrity: none reached a node), whatever the load
         refused = relay[d]["refused"]
         print(f"{d}: the relay refused {refused}")
-        assert refused.get("far_ahead", 0) >= 1 and refused.get("future", 0) >= 1
+        assert refused.get("far_ahead", 0) >= 1 and sum(refused.values()) >= 2, refused
     excuse.apply(request)
+    for d in ("m2s", "s2m"):  # by its stamp: unless a stalled forger's put reached the relay 0.5 s late, its seq seen
+        assert relay[d]["refused"].get("future", 0) >= 1, relay[d]["refused"]
     check_complete(streams, DURATION_S)
     for role, summary in load(out).summaries.items():
         assert summary["final_mode"] == "run", f"{role} ended in {summary['final_mode']}"
