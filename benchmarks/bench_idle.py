@@ -100,6 +100,9 @@ class _Kernels:
     def control(self) -> None:
         self.law.call()
 
+    def idle(self) -> None:
+        """Nothing to do between ticks."""
+
     def advance(self) -> None:
         plant._integrate(self.arm, self.wall, self.inputs, 0.0, self.side.substeps, self.side.period_s, self.arm_out)
 
@@ -152,7 +155,10 @@ class _Lean(_Kernels):
         t_s = self.k * self.side.period_s
         plant._integrate(self.arm, self.wall, inputs, t_s, self.side.substeps, self.side.period_s, self.arm_out)
         self.q, self.dq, self.ddq = float(self.arm_out[0, 0]), float(self.arm_out[1, 0]), float(self.arm_out[2, 0])
-        for box in self.queues:  # what the sender and the recorder take off in their threads
+
+    def idle(self) -> None:
+        """What the sender and the recorder take off in their threads while the loop waits (not timed)."""
+        for box in self.queues:
             while not box.empty():
                 box.get_nowait()
 
@@ -173,6 +179,9 @@ class _TickParts:
         assert self.out is not None
         self.state = tick.advance(self.side, self.out.state, self.out.actuation)
 
+    def idle(self) -> None:
+        """Nothing to do between ticks."""
+
 
 def one_round(side: tick.Side, ticks: int, wait: str, kind: str = "tick") -> dict[str, float]:
     """Median µs of each part over `ticks` ticks of `side`, waiting `wait` before each (`kind`, of `KINDS`:
@@ -184,6 +193,7 @@ def one_round(side: tick.Side, ticks: int, wait: str, kind: str = "tick") -> dic
     taken: dict[str, list[float]] = {name: [] for name in PARTS}
     clk = time.perf_counter_ns
     for k in range(ticks + WARM_TICKS):
+        parts.idle()
         if timer is not None:
             timer.wait_next()
         elif wait == "poll+yield":
