@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from channel.loop import percentile
 from common import topics
 from common.codec import decode
+from common.reasons import Reason
 from teleop import mcap_log
+from teleop.report import relay_refused
+
+AGE = Reason.TOO_OLD.value  # the one reason a genuine message is refused for on a late machine
 
 
 def seq_log(path: Path, topic: str) -> list[tuple[int, int, int]]:
@@ -17,13 +23,21 @@ def seq_log(path: Path, topic: str) -> list[tuple[int, int, int]]:
 
 
 def check_delivery(out: Path, delay_s: float, duration_s: float) -> dict[str, dict[str, float]]:
-    """Zero loss, byte-identical, in order, never early, both ways; the delay figures (ms) per direction, printed.
+    """What holds on any machine, both ways: byte-identical, in order, never early, the run ran, and every
+    genuine message not accepted refused for its age and counted; the delay figures (ms) per direction.
 
-    `duration_s` at 1 kHz: each node must have sent at least half of it (the run ran)."""
+    Zero loss (`check_no_loss`) is judged with the timing: a machine below its floor makes messages late,
+    and a late one is refused for its age, by the relay or the receiver, and counted."""
     streams = read_streams(out)
     figures = check_integrity(streams, delay_s)
-    check_complete(streams, duration_s)
+    check_ran(streams, duration_s)
+    check_accounted(out, streams)
     return figures
+
+
+def check_no_loss(out: Path) -> None:
+    """Zero loss both ways: every message sent was accepted."""
+    check_complete(read_streams(out))
 
 
 @dataclass(frozen=True)
@@ -84,13 +98,38 @@ def check_integrity(streams: list[Stream], delay_s: float) -> dict[str, dict[str
     return figures
 
 
-def check_complete(streams: list[Stream], duration_s: float) -> None:
-    """Zero loss both ways, and the run ran: each node sent at least half of `duration_s` at 1 kHz."""
+def check_ran(streams: list[Stream], duration_s: float) -> None:
+    """The run ran: each node sent at least half of `duration_s` at 1 kHz."""
     for st in streams:
-        tx = [r.seq for r in st.sent]
-        lost = set(tx) - {r.seq for r in st.received}
-        assert len(tx) > 0.5 * duration_s / 1e-3, f"{st.sender} sent only {len(tx)} messages"
+        assert len(st.sent) > 0.5 * duration_s / 1e-3, f"{st.sender} sent only {len(st.sent)} messages"
+
+
+def check_complete(streams: list[Stream]) -> None:
+    """Zero loss both ways: every message sent was accepted."""
+    for st in streams:
+        lost = {r.seq for r in st.sent} - {r.seq for r in st.received}
         assert lost == set(), f"{st.sent_topic}: lost {sorted(lost)[:10]}"
+
+
+def check_accounted(out: Path, streams: list[Stream]) -> None:
+    """Nothing lost silently: per direction, the messages sent and not accepted are exactly those the relay
+    and the receiver counted as refused for their age (`too_old`; the counters of their summaries)."""
+    relay = relay_refused(out)
+    for st in streams:
+        missing = len({r.seq for r in st.sent} - {r.seq for r in st.received})
+        receiver = "slave" if st.sender == "master" else "master"
+        dropped = node_summary(out / f"{receiver}.mcap")["dropped"]
+        at_relay = relay.get(st.name, {}).get(AGE, 0)
+        assert missing == at_relay + dropped.get(AGE, 0), (
+            f"{st.name}: {missing} not accepted; refused for age: {at_relay} by the relay "
+            f"(all: {relay.get(st.name)}), {dropped.get(AGE, 0)} by the {receiver} (all: {dropped})"
+        )
+
+
+def node_summary(path: Path) -> dict[str, Any]:
+    """A node's summary, as it wrote it into its file's metadata when it exited."""
+    summary: dict[str, Any] = json.loads(mcap_log.info(path)["metadata"]["summary"]["json"])
+    return summary
 
 
 @dataclass(frozen=True)

@@ -39,7 +39,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from delivery import check_delivery, seq_log
+from delivery import check_delivery, check_no_loss, seq_log
 from retries import Excuse, least_disturbed, missed_fraction
 
 from common import topics
@@ -96,9 +96,10 @@ def test_a_skewed_slave_is_measured_and_corrected_so_hold_and_delay_stay_the_del
         assert abs(error_s) < OFFSET_TOL_S
         assert abs(error_s) <= c["uncertainty_s"] + BOUND_SLACK_S  # the bound holds whatever the asymmetry
 
-    # zero loss, bytes and order both ways; receive time - sender's stamp, both on the relay's clock
+    # bytes and order both ways; receive time - sender's stamp, both on the relay's clock
     figures = check_delivery(out, DELAY_S, DURATION_S)
-    excuse.apply(request)  # the delay's median: the machine's as much as the code's
+    excuse.apply(request)  # the delay's median and zero loss: the machine's as much as the code's
+    check_no_loss(out)
     for name, f in figures.items():
         assert abs(f["p50"] - DELAY_S * 1e3) < DELAY_TOL_MS, name
 

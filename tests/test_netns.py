@@ -35,7 +35,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from delivery import check_delivery
+from delivery import check_delivery, check_no_loss
 from retries import Excuse, judge_timing, least_disturbed
 from test_distributed import DELAY_S, DURATION_S
 from test_real_channel import (
@@ -198,6 +198,7 @@ def test_relay_master_and_slave_in_three_namespaces_deliver_everything_at_the_de
         print(f"{role}: missed deadlines {sm['missed_deadlines']} (late {sm['late']}, skipped {sm['skipped']})")
         assert sm["dropped_malformed"] == 0 and sm["dropped_stale"] == 0
     excuse.apply(request)
+    check_no_loss(out)
     for f in figures.values():
         assert abs(f["p50"] - DELAY_S * 1e3) < MEDIAN_TOL_MS
     check_tracking(out)

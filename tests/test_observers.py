@@ -25,7 +25,7 @@ from typing import Any
 
 import pytest
 import zenoh
-from delivery import check_delivery
+from delivery import check_delivery, check_no_loss
 from retries import OVERLOADED, Excuse, least_disturbed, missed_fraction
 
 from channel.observe import GapCounter, attachment_index
@@ -140,5 +140,6 @@ def test_an_observer_cannot_slow_the_nodes_path(tmp_path: Path, mode: str, reque
         assert sum(g.received for g in observer.gaps.values()) > 100
     for stream in topics.STREAMS:
         assert relay["observer"][stream]["offered"] > 0.5 * DURATION_S / 1e-3
-    excuse.apply(request)  # only the hold's tail beside the control run: the machine's as much as the observer's
+    excuse.apply(request)  # the hold's tail beside the control run, zero loss: the machine's as much as the observer's
+    check_no_loss(out)
     assert hold_p99_ms(result) < hold_p99_ms(control) + MARGIN_MS

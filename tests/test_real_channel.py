@@ -41,7 +41,7 @@ from typing import IO, Any
 
 import numpy as np
 import pytest
-from delivery import check_delivery
+from delivery import check_delivery, check_no_loss
 from retries import judge_missed, least_disturbed
 from test_distributed import (
     CONTACT_ABS_S,
@@ -215,6 +215,7 @@ def test_a_tcp_delay_below_zenoh_gives_the_delay_without_loss_and_tracks_like_th
     for name in ("master.mcap", "slave.mcap", "relay.mcap"):
         assert mcap_log.info(out / name)["truncated"] is False, name
     figures = check_delivery(out, DELAY_S, DURATION_S)
+    check_no_loss(out)
     for f in figures.values():
         assert abs(f["p50"] - DELAY_S * 1e3) < MEDIAN_TOL_MS
     run = load(out)

@@ -25,7 +25,7 @@ from typing import Any
 
 import pytest
 import zenoh
-from delivery import check_delivery
+from delivery import check_delivery, check_no_loss
 from retries import Excuse, excuse_if_below_floor, judge_missed
 
 from benchmarks.flood_acl import flood, open_client
@@ -132,9 +132,17 @@ def test_an_observer_flood_on_the_delivered_keys_never_reaches_the_nodes(
         assert summaries[role]["dropped_malformed"] == 0 and summaries[role]["dropped_stale"] == 0, role
 
 
-def test_the_secured_run_loses_no_genuine_message(secured: tuple[Path, dict[str, Any], Attack]) -> None:
-    """Byte for byte and in order, what each node sent is what the other accepted, never early."""
-    check_delivery(secured[0], DELAY_S, DURATION_S)
+def test_the_secured_run_loses_no_genuine_message(
+    secured: tuple[Path, dict[str, Any], Attack], request: pytest.FixtureRequest
+) -> None:
+    """Byte for byte and in order, what each node sent is what the other accepted, never early.  On a machine
+    below its floor a message can be late and refused for its age: counted, so judged as timing."""
+    out = secured[0]
+    check_delivery(out, DELAY_S, DURATION_S)
+    excuse, (disturbed, _, why) = Excuse(), judge_missed(out)
+    excuse_if_below_floor(disturbed, why, excuse)
+    excuse.apply(request)
+    check_no_loss(out)
 
 
 def test_the_observer_still_gets_the_relays_copies(

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import msgpack
 import pytest
-from delivery import check_delivery
+from delivery import check_delivery, check_no_loss
 from foxglove_checks import node_report
 from npm_tools import node_modules
 from retries import Excuse, judge_timing, least_disturbed
@@ -249,9 +249,11 @@ def test_teleop_view_beside_a_live_run_serves_typed_channels_at_its_rate_and_lea
     assert set(channels[vm.MASTER]["sample"]) == set(vm.SCHEMAS[vm.MASTER]["properties"])  # decoded, every field
     seen = channels[vm.DELAY_M2S]["sample"]
     print(f"last m2s delay message: {seen}")
-    # the nodes' delivery with the view beside them: zero loss, in order, the delay within its bound
+    # the nodes' delivery with the view beside them: in order, nothing lost silently; zero loss and the delay
+    # within its bound on a machine at its floor
     delivered = check_delivery(out, DELAY_S, DURATION_S)
     excuse.apply(request)  # the view (below the nodes' priority) keeps its rate only on a machine at its floor
+    check_no_loss(out)
     for topic, rate in rates.items():
         assert abs(rate - RATE_HZ) <= RATE_HZ_TOL * RATE_HZ, topic
     assert abs(seen["one_way_ms"] - DELAY_S * 1e3) < P99_TOL_MS, seen  # the relay's release, from its own clock
