@@ -12,9 +12,8 @@ from common import topics
 from common.codec import decode
 from common.reasons import Reason
 from teleop import mcap_log
-from teleop.report import relay_refused
 
-AGE = Reason.TOO_OLD.value  # the one reason a genuine message is refused for on a late machine
+AGE = Reason.TOO_OLD.value  # why a genuine message is refused on a late machine
 
 
 def seq_log(path: Path, topic: str) -> list[tuple[int, int, int]]:
@@ -112,22 +111,23 @@ def check_complete(streams: list[Stream]) -> None:
 
 
 def check_accounted(out: Path, streams: list[Stream]) -> None:
-    """Nothing lost silently: per direction, the messages sent and not accepted are exactly those the relay
-    and the receiver counted as refused for their age (`too_old`; the counters of their summaries)."""
-    relay = relay_refused(out)
+    """Nothing lost silently: per direction, the messages sent and not accepted are exactly those counted as
+    refused for their age (`too_old`, by the relay or the receiver) or dropped at the relay's full queue (the
+    counters of their summaries)."""
+    relay = node_summary(out / "relay.mcap")
     for st in streams:
         missing = len({r.seq for r in st.sent} - {r.seq for r in st.received})
         receiver = "slave" if st.sender == "master" else "master"
         dropped = node_summary(out / f"{receiver}.mcap")["dropped"]
-        at_relay = relay.get(st.name, {}).get(AGE, 0)
-        assert missing == at_relay + dropped.get(AGE, 0), (
-            f"{st.name}: {missing} not accepted; refused for age: {at_relay} by the relay "
-            f"(all: {relay.get(st.name)}), {dropped.get(AGE, 0)} by the {receiver} (all: {dropped})"
+        old, full = relay[st.name]["refused"].get(AGE, 0), relay[st.name]["dropped_overflow"]
+        assert missing == old + full + dropped.get(AGE, 0), (
+            f"{st.name}: {missing} not accepted; the relay refused {relay[st.name]['refused']} and dropped "
+            f"{full} at its full queue, the {receiver} refused {dropped}"
         )
 
 
 def node_summary(path: Path) -> dict[str, Any]:
-    """A node's summary, as it wrote it into its file's metadata when it exited."""
+    """A node's (or the relay's) summary, as it wrote it into its file's metadata when it exited."""
     summary: dict[str, Any] = json.loads(mcap_log.info(path)["metadata"]["summary"]["json"])
     return summary
 
