@@ -113,7 +113,6 @@ def judge(out: Path, relay: dict[str, Any], excuse: Excuse, request: pytest.Fixt
     """The judged run of `least_disturbed_run` (its processes exited 0)."""
     streams = read_streams(out)
     check_integrity(streams, DELAY_S)
-    check_ran(streams, DURATION_S)
     check_accounted(out, streams)
     for d in ("m2s", "s2m"):  # both forgeries refused (check_integrity: none reached a node), whatever the load
         refused = relay[d]["refused"]
@@ -122,6 +121,7 @@ def judge(out: Path, relay: dict[str, Any], excuse: Excuse, request: pytest.Fixt
     excuse.apply(request)
     for d in ("m2s", "s2m"):  # by its stamp: unless a stalled forger's put reached the relay 0.5 s late, its seq seen
         assert relay[d]["refused"].get("future", 0) >= 1, relay[d]["refused"]
+    check_ran(streams, DURATION_S)  # a stalled machine ran fewer ticks
     check_complete(streams)
     for role, summary in load(out).summaries.items():
         assert summary["final_mode"] == "run", f"{role} ended in {summary['final_mode']}"
@@ -234,12 +234,12 @@ def test_forged_far_ahead_seq_straight_onto_a_delivered_key_changes_nothing(
     out = least_disturbed_run(tmp_path, lambda o: forge_into_up(o, "delivered"), excuse)
     streams = read_streams(out)
     check_integrity(streams, DELAY_S)
-    check_ran(streams, DURATION_S)
     check_accounted(out, streams)
     summaries = load(out).summaries
     for role in ("master", "slave"):
         assert summaries[role]["dropped"].get("far_ahead", 0) >= 1
     excuse.apply(request)
+    check_ran(streams, DURATION_S)  # a stalled machine ran fewer ticks
     check_complete(streams)
     for role in ("master", "slave"):
         assert summaries[role]["final_mode"] == "run"
