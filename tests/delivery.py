@@ -50,6 +50,10 @@ class Stream:
     sent: list[Sent]
     received: list[Sent]
 
+    def not_accepted(self) -> set[int]:
+        """The seqs the sender sent that the receiver never accepted."""
+        return {r.seq for r in self.sent} - {r.seq for r in self.received}
+
 
 def read_streams(out: Path) -> list[Stream]:
     """Both directions of the run in `out`, from the nodes' MCAP files."""
@@ -106,7 +110,7 @@ def check_ran(streams: list[Stream], duration_s: float) -> None:
 def check_complete(streams: list[Stream]) -> None:
     """Zero loss both ways: every message sent was accepted."""
     for st in streams:
-        lost = {r.seq for r in st.sent} - {r.seq for r in st.received}
+        lost = st.not_accepted()
         assert lost == set(), f"{st.sent_topic}: lost {sorted(lost)[:10]}"
 
 
@@ -116,7 +120,7 @@ def check_accounted(out: Path, streams: list[Stream]) -> None:
     counters of their summaries)."""
     relay = node_summary(out / "relay.mcap")
     for st in streams:
-        missing = len({r.seq for r in st.sent} - {r.seq for r in st.received})
+        missing = len(st.not_accepted())
         receiver = "slave" if st.sender == "master" else "master"
         dropped = node_summary(out / f"{receiver}.mcap")["dropped"]
         old, full = relay[st.name]["refused"].get(AGE, 0), relay[st.name]["dropped_overflow"]

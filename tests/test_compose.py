@@ -28,7 +28,6 @@ loss is asserted on every run.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import subprocess
@@ -37,7 +36,7 @@ import time
 from pathlib import Path
 
 import pytest
-from delivery import check_delivery, seq_log
+from delivery import check_delivery, node_summary, seq_log
 from retries import delay_tail_ms, least_disturbed
 from test_distributed import P99_TOL_MS
 
@@ -186,7 +185,7 @@ def test_three_containers_deliver_everything_at_the_delay(image: str, tmp_path: 
         assert summary["dropped_malformed"] == 0 and summary["dropped_stale"] == 0
         assert summary["recorder_errors"] == 0
     assert live.ticks == round(DURATION_S / 1e-3)
-    relay_summary = json.loads(mcap_log.info(out / "relay.mcap")["metadata"]["summary"]["json"])
+    relay_summary = node_summary(out / "relay.mcap")
     assert relay_summary["m2s"]["released"] == len(seq_log(out / "master.mcap", topics.M2S_SENT))
 
     # -- `teleop report` on the volume, as compose/README.md says --------------------------------

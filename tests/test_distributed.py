@@ -54,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from delivery import check_delivery, seq_log
+from delivery import check_delivery, node_summary, seq_log
 from live_peers import stop_process, wait_for_hello
 from retries import Excuse, judge_timing, least_disturbed
 
@@ -183,7 +183,7 @@ def test_three_processes_deliver_everything_at_the_delay_and_track_like_the_simu
     excuse.apply(request)
     figures = delivery(out)
     assert figures["m2s"]["undelivered"] == 0 and figures["s2m"]["undelivered"] == 0
-    relay_summary = json.loads(mcap_log.info(out / "relay.mcap")["metadata"]["summary"]["json"])
+    relay_summary = node_summary(out / "relay.mcap")
     assert relay_summary["m2s"]["released"] == len(seq_log(out / "master.mcap", topics.M2S_SENT))
     if controller in TRACK_OPEN:
         request.applymarker(pytest.mark.xfail(strict=False, reason=TRACK_OPEN[controller]))
