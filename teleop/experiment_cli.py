@@ -60,6 +60,13 @@ def _sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _known_columns(names: Any, columns: dict[str, Any]) -> None:
+    """Raise TeleopError (one line, exit 2) on a name that is no column of the comparison."""
+    unknown = [c for c in names if c not in columns]
+    if unknown:
+        raise TeleopError(f"unknown column {unknown[0]!r}; choose from {', '.join(columns)}")
+
+
 def _compare(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -68,9 +75,7 @@ def _compare(args: argparse.Namespace) -> int:
     from teleop import tables
 
     columns = tuple(args.controllers or ex.COLUMNS)
-    unknown = [c for c in columns if c not in ex.COLUMNS]
-    if unknown:
-        raise TeleopError(f"unknown column {unknown[0]!r}; choose from {', '.join(ex.COLUMNS)}")
+    _known_columns(columns, ex.COLUMNS)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with tqdm(total=len(columns), desc="compare", unit="column", disable=args.quiet) as bar:
@@ -115,6 +120,7 @@ def _sweep(args: argparse.Namespace) -> int:
     if args.frequency_map and args.operator != TORQUE:
         raise TeleopError("--frequency-map maps the torque source's frequency; it takes no --operator hand")
     controllers = args.controllers or list(CONTROLLERS)
+    _known_columns(controllers, ex.COLUMNS)
     delays = np.linspace(0.0, args.max_delay, args.delays)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -229,7 +235,7 @@ def add_parsers(sub: Any) -> None:
 
     w = sub.add_parser("sweep", help="stability map per controller over delay x stiffness")
     w.add_argument("--out", default="runs/sweep")
-    w.add_argument("--controllers", nargs="*", choices=CONTROLLERS)
+    w.add_argument("--controllers", nargs="*", metavar="COLUMN", help="schemes or compare columns (default: schemes)")
     w.add_argument("--max-delay", type=float, default=1.0)
     w.add_argument("--delays", type=int, default=10)
     w.add_argument("--min-stiffness", type=float, default=0.1)

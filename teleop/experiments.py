@@ -26,6 +26,7 @@ from common.params import (
     HAND,
     OPERATORS,
     TORQUE,
+    AFLCPParams,
     ControllerParams,
     EnvParams,
     HumanParams,
@@ -64,7 +65,13 @@ def _columns() -> dict[str, Column]:
         out[c] = Column(c, c)
         if c == "wave":  # issue 11: the matched row beside the thesis's unmatched one
             out["wave_matched"] = Column("wave_matched", "wave", WaveParams(matching="impedance"))
+    # issue 11: aflcp with a master damper the operator pushes through (it funds the channel) and a faster
+    # sliding surface, beside the transparent default; the README gives the price and the window it holds in
+    out["aflcp_damped"] = Column("aflcp_damped", "aflcp", AFLCP_DAMPED)
     return out
+
+
+AFLCP_DAMPED = AFLCPParams(lam=20.0, master_damping_nms_per_rad=0.185)
 
 
 COLUMNS = _columns()
@@ -277,7 +284,7 @@ def run_compare(
 
 @dataclass(frozen=True)
 class SweepJob:
-    controller: str
+    controller: str  # a column of the comparison (`COLUMNS`): a scheme, or a scheme with other parameters
     delays_s: tuple[float, ...]
     stiffness_nm_per_rad: tuple[float, ...]
     duration_s: float
@@ -289,10 +296,12 @@ class SweepJob:
 def run_sweep_job(job: SweepJob) -> list[dict[str, Any]]:
     """Every (delay, stiffness) pair of one controller as one batch, with its verdict probes."""
     pairs = [(d, k) for d in job.delays_s for k in job.stiffness_nm_per_rad]
-    a = default_amplitude(job.controller)
+    column = COLUMNS[job.controller]
+    a = default_amplitude(column.controller)
     setup = Setup(
-        job.controller,
+        column.controller,
         len(pairs),
+        column.params,
         env=EnvParams(np.array([k for _, k in pairs])),
         human=HumanParams(
             kind="hand" if job.operator == HAND else "sine", amplitude_nm=a, frequency_hz=job.frequency_hz

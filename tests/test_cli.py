@@ -62,7 +62,7 @@ def test_compare_prints_and_writes_every_cell(compared):
     assert r.returncode == 0, r.stderr
     rows = read_rows(out / "compare.csv")
     cells = {(row["controller"], row["environment"], row["note"]) for row in rows}
-    for c in ("pd", "wave", "wave_matched", "smc", "aflc1", "aflc2", "tdpa", "aflcp"):
+    for c in ("pd", "wave", "wave_matched", "smc", "aflc1", "aflc2", "tdpa", "aflcp", "aflcp_damped"):
         for e in ("free", "hard", "soft"):
             assert (c, e, "thesis input") in cells
             assert (c, e, "hand") in cells  # the same cell with the hand operator

@@ -1,11 +1,12 @@
-"""Issue 11: the comparison's extra column (wave variables matched) and its rows with the hand operator."""
+"""Issue 11: the comparison's extra columns (wave variables matched, aflcp with a damped master) and its rows with
+the hand operator."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from common.evaluation import with_probes
-from common.params import HumanParams, WaveParams
+from common.params import AFLCPParams, HumanParams, WaveParams
 from common.simulator import simulate
 from teleop import experiments as ex
 
@@ -45,3 +46,31 @@ def test_the_matched_wave_column_simulates_wave_variables_with_the_matching_damp
     np.testing.assert_array_equal(matched_trace.signals["q_s"], expected.signals["q_s"])
     assert not np.array_equal(matched_trace.signals["q_s"], plain_trace.signals["q_s"])
     assert rows[0]["position_rel"] != plain[0]["position_rel"]
+
+
+def test_the_damped_aflcp_column_is_aflcp_with_its_master_damper_and_faster_surface() -> None:
+    """One parameter set for every cell: aflcp's own preset with Lambda and b_m raised, nothing else."""
+    column = ex.COLUMNS["aflcp_damped"]
+    assert column.controller == "aflcp"
+    assert column.params == AFLCPParams(lam=20.0, master_damping_nms_per_rad=0.185)
+
+
+def test_a_damped_master_funds_the_slave_so_it_follows_closer_on_the_soft_wall() -> None:
+    """The operator pushes through b_m q_m': energy into the master port that the slave's passivity
+    controller may then give out, so the slave is held back less than with aflcp's light damper."""
+    cells = [ex.Cell("soft", 0.25, 0.5, "thesis input")]
+    damped, _ = ex.run_cells(ex.COLUMNS["aflcp_damped"], cells, 3.0, 1e-3)
+    light, _ = ex.run_cells(ex.COLUMNS["aflcp"], cells, 3.0, 1e-3)
+    assert damped[0]["controller"] == "aflcp_damped"
+    ratio = damped[0]["position_rel"] / light[0]["position_rel"]
+    assert ratio < 0.5, (damped[0]["position_rel"], light[0]["position_rel"])
+
+
+def test_a_sweep_of_a_column_runs_the_columns_parameters() -> None:
+    """`teleop sweep --controllers aflcp_damped` maps the column, not the scheme's preset: its slave, funded
+    by the damped master, follows closer."""
+    job = ex.SweepJob("aflcp_damped", (0.25,), (1.8,), 1.0, 1e-3)
+    damped = ex.run_sweep_job(job)
+    preset = ex.run_sweep_job(ex.SweepJob("aflcp", (0.25,), (1.8,), 1.0, 1e-3))
+    assert damped[0]["controller"] == "aflcp_damped"
+    assert damped[0]["position_rel"] < 0.5 * preset[0]["position_rel"], (damped[0], preset[0])

@@ -48,6 +48,7 @@ MISTAKES = [
     ("sim", "--set", "master_plant.attached_inertia_kgm2=-1"),
     ("sim", "--set", "human.hand_stiffness_nm_per_rad=-2"),
     ("sweep", "--workers", "0"),
+    ("sweep", "--controllers", "nope"),
     ("sweep", "--frequency-map", "--operator", "hand"),
     ("relay", "--session", "x", "--max-future", "nan"),
 ]
