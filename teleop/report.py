@@ -25,6 +25,7 @@ from common import grades, metrics, reference, topics
 from common.delay import delay_steps
 from common.evaluation import fuzzy_shares
 from common.params import PlantParams, SimParams
+from common.reasons import Reason
 from common.simulator import SIGNALS
 from runtime.config import env_from_dict
 from teleop import mcap_log
@@ -244,22 +245,15 @@ def _rejected_seqs(path: Path, role: str, stream: str) -> dict[int, str]:
 
 def relay_refused(run_dir: str | Path) -> dict[str, dict[str, int]]:
     """Per direction, what the relay refused by reason (its relay.mcap summary; empty without one)."""
-    path = Path(run_dir) / RELAY_FILE
-    if not path.is_file():
-        return {}
-    try:
-        summary = _metadata(path).get("summary")
-    except ValueError:  # not readable as MCAP: the relay's figures are simply not shown
-        return {}
-    if summary is None:
-        return {}
-    data = json.loads(summary["json"])
-    return {d: dict(data.get(d, {}).get("refused", {})) for d in ("m2s", "s2m")}
+    data = _summary_of(Path(run_dir) / RELAY_FILE)  # unreadable: the relay's figures are simply not shown
+    return {d: dict(data.get(d, {}).get("refused", {})) for d in ("m2s", "s2m")} if data else {}
 
 
 def delivery(run_dir: str | Path, late_ms: float | None = None) -> dict[str, dict[str, Any]]:
     """Per direction: messages sent and accepted, and of the genuine messages not accepted those the receiver
-    refused (``rejected``, by reason, from its diagnostics) and those that never arrived (``lost``); the
+    refused (``rejected``, by reason, from its diagnostics; beyond their rate limit, the refusals for age and
+    the relay's full queue its and the relay's summaries count, ``rejected_unrecorded``, whose seqs no
+    record names: ``lost_seqs`` is then left empty) and those that never arrived (``lost``); the
     accepted ones more than `late_ms` over the nominal delay (``late``; default the receiver's watchdog:
     by then it had declared the link down); the delay receive - send stamp (ms)."""
     d = Path(run_dir)
@@ -282,7 +276,9 @@ def delivery(run_dir: str | Path, late_ms: float | None = None) -> dict[str, dic
                 at_relay = _rejected_seqs(d / RELAY_FILE, "relay", sent)
                 refused.update({s: f"relay:{r}" for s, r in at_relay.items()})
         rejected = {s: refused[s] for s in missing if s in refused}
-        lost = sorted(missing - set(rejected))
+        unattributed = sorted(missing - set(rejected))
+        beyond = _counted_beyond_records(d, receiver, name, rejected, len(unattributed))
+        lost = unattributed if not beyond else []
         bound_ms = late_ms if late_ms is not None else _watchdog_ms(d / receiver)
         late = int(np.sum(delays > nominal_ms + bound_ms)) if ok and math.isfinite(nominal_ms) else 0
 
@@ -290,13 +286,17 @@ def delivery(run_dir: str | Path, late_ms: float | None = None) -> dict[str, dic
         by_reason: dict[str, int] = {}
         for reason in rejected.values():
             by_reason[reason] = by_reason.get(reason, 0) + 1
+        for reason, n in beyond.items():
+            by_reason[reason] = by_reason.get(reason, 0) + n
+        counted = sum(beyond.values())
         out[name] = {
             "sent": len(tx),
             "received": len(rx),
             "undelivered": len(missing),  # sent and never accepted: lost + rejected
-            "lost": len(lost),
+            "lost": len(unattributed) - counted,
             "lost_seqs": lost[:20],
-            "rejected": len(rejected),
+            "rejected": len(rejected) + counted,
+            "rejected_unrecorded": counted,
             "rejected_by_reason": dict(sorted(by_reason.items())),
             "late": late,
             "late_threshold_ms": bound_ms,
@@ -308,6 +308,41 @@ def delivery(run_dir: str | Path, late_ms: float | None = None) -> dict[str, dic
             "delay_min_ms": float(delays.min()) if ok else math.nan,
         }
     return out
+
+
+def _counted_beyond_records(
+    d: Path, receiver: str, direction: str, rejected: dict[int, str], unattributed: int
+) -> dict[str, int]:
+    """Refusals of one direction that the summaries count and no diagnostics record names (the records are
+    rate-limited), by reason: the receiver's and the relay's refusals for age and the relay's full queue,
+    the only refusals a genuine message gets on a late machine; at most `unattributed` in all."""
+    node = _summary_of(d / receiver)
+    relay = _summary_of(d / RELAY_FILE).get(direction, {})
+    counted = {
+        Reason.TOO_OLD.value: int(node.get("dropped", {}).get(Reason.TOO_OLD.value, 0)),
+        f"relay:{Reason.TOO_OLD.value}": int(relay.get("refused", {}).get(Reason.TOO_OLD.value, 0)),
+        "relay:dropped_overflow": int(relay.get("dropped_overflow", 0)),
+    }
+    recorded = list(rejected.values())
+    out: dict[str, int] = {}
+    left = unattributed
+    for reason, n in counted.items():
+        extra = min(max(0, n - recorded.count(reason)), left)
+        if extra:
+            out[reason] = extra
+            left -= extra
+    return out
+
+
+def _summary_of(path: Path) -> dict[str, Any]:
+    """A node's (or the relay's) exit summary from its file; empty when there is none."""
+    if not path.is_file():
+        return {}
+    try:
+        summary = _metadata(path).get("summary")
+    except ValueError:
+        return {}
+    return dict(json.loads(summary["json"])) if summary is not None else {}
 
 
 def _nominal_delay_ms(d: Path) -> float:
@@ -341,6 +376,8 @@ def format_delivery(figures: dict[str, dict[str, Any]], refused: dict[str, dict[
     lines = []
     for name, f in figures.items():
         why = ", ".join(f"{r} {n}" for r, n in f["rejected_by_reason"].items()) or "none"
+        if f.get("rejected_unrecorded"):
+            why += f"; {f['rejected_unrecorded']} of them counted past the diagnostics' rate limit"
         lines.append(
             f"{name}: sent {f['sent']} accepted {f['received']}; lost {f['lost']} (never arrived), rejected "
             f"{f['rejected']} ({why}), late {f['late']} (over {f['late_threshold_ms']:g} ms past the delay), "

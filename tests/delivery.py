@@ -21,22 +21,26 @@ def seq_log(path: Path, topic: str) -> list[tuple[int, int, int]]:
     return [(r.seq, r.log_ns, r.publish_ns) for r in sent_records(path, topic)]
 
 
-def check_delivery(out: Path, delay_s: float, duration_s: float) -> dict[str, dict[str, float]]:
-    """What holds on any machine, both ways: byte-identical, in order, never early, the run ran, and every
-    genuine message not accepted refused for its age and counted; the delay figures (ms) per direction.
+def check_delivery(out: Path, delay_s: float) -> dict[str, dict[str, float]]:
+    """What holds on any machine, both ways: byte-identical, in order, never early, every message a node
+    counted as sent in its file, and every genuine message not accepted refused for its age and counted;
+    the delay figures (ms) per direction.
 
-    Zero loss (`check_no_loss`) is judged with the timing: a machine below its floor makes messages late,
-    and a late one is refused for its age, by the relay or the receiver, and counted."""
+    Zero loss and the run's length (`check_no_loss`) are judged with the timing: a machine below its floor
+    makes messages late, and a late one is refused for its age, by the relay or the receiver, and counted;
+    and its loops skip ticks, and count them."""
     streams = read_streams(out)
     figures = check_integrity(streams, delay_s)
-    check_ran(streams, duration_s)
+    check_recorded(out, streams)
     check_accounted(out, streams)
     return figures
 
 
-def check_no_loss(out: Path) -> None:
-    """Zero loss both ways: every message sent was accepted."""
-    check_complete(read_streams(out))
+def check_no_loss(out: Path, duration_s: float) -> None:
+    """Zero loss both ways (every message sent was accepted), over a run of at least half `duration_s`."""
+    streams = read_streams(out)
+    check_ran(streams, duration_s)
+    check_complete(streams)
 
 
 @dataclass(frozen=True)
@@ -105,6 +109,13 @@ def check_ran(streams: list[Stream], duration_s: float) -> None:
     """The run ran: each node sent at least half of `duration_s` at 1 kHz."""
     for st in streams:
         assert len(st.sent) > 0.5 * duration_s / 1e-3, f"{st.sender} sent only {len(st.sent)} messages"
+
+
+def check_recorded(out: Path, streams: list[Stream]) -> None:
+    """Each sender sent, and its file holds every message its summary counts as sent."""
+    for st in streams:
+        counted = node_summary(out / f"{st.sender}.mcap")["sent"]
+        assert len(st.sent) == counted > 0, f"{st.sender}: {len(st.sent)} sent messages recorded, {counted} counted"
 
 
 def check_complete(streams: list[Stream]) -> None:

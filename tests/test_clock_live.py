@@ -97,9 +97,9 @@ def test_a_skewed_slave_is_measured_and_corrected_so_hold_and_delay_stay_the_del
         assert abs(error_s) <= c["uncertainty_s"] + BOUND_SLACK_S  # the bound holds whatever the asymmetry
 
     # bytes and order both ways; receive time - sender's stamp, both on the relay's clock
-    figures = check_delivery(out, DELAY_S, DURATION_S)
+    figures = check_delivery(out, DELAY_S)
     excuse.apply(request)  # the delay's median and zero loss: the machine's as much as the code's
-    check_no_loss(out)
+    check_no_loss(out, DURATION_S)
     for name, f in figures.items():
         assert abs(f["p50"] - DELAY_S * 1e3) < DELAY_TOL_MS, name
 

@@ -36,7 +36,7 @@ import time
 from pathlib import Path
 
 import pytest
-from delivery import check_delivery, node_summary, seq_log
+from delivery import check_delivery, check_no_loss, node_summary, seq_log
 from retries import delay_tail_ms, least_disturbed
 from test_distributed import P99_TOL_MS
 
@@ -169,12 +169,11 @@ def test_three_containers_deliver_everything_at_the_delay(image: str, tmp_path: 
     out = least_disturbed(attempt, judge, CONTAINER_ATTEMPTS)
 
     # -- zero loss, bytes, order both ways, and the delay: the loopback test's checks ------------
-    for f in check_delivery(out, DELAY_S, DURATION_S).values():
+    for f in check_delivery(out, DELAY_S).values():
         assert abs(f["p50"] - DELAY_S * 1e3) < 1.0
         assert f["p99"] - DELAY_S * 1e3 < P99_TOL_MS
 
-    figures = delivery(out)
-    assert figures["m2s"]["undelivered"] == 0 and figures["s2m"]["undelivered"] == 0
+    check_no_loss(out, DURATION_S)
     live = load(out)
     for role, summary in live.summaries.items():
         print(

@@ -54,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from delivery import check_delivery, node_summary, seq_log
+from delivery import check_delivery, check_no_loss, node_summary, seq_log
 from live_peers import stop_process, wait_for_hello
 from retries import Excuse, judge_timing, least_disturbed
 
@@ -63,7 +63,7 @@ from common.simulator import simulate
 from runtime.config import build_setup
 from teleop import experiments as ex
 from teleop import mcap_log
-from teleop.report import delivery, load, row
+from teleop.report import load, row
 from teleop.up import free_port
 
 REPO = Path(__file__).resolve().parents[1]
@@ -121,7 +121,7 @@ def test_the_delay_tail_stays_within_its_bound(judged: Judged, request: pytest.F
     # 1 kHz loops on a loopback: a message is late by a few ticks at most, however long the delay
     controller, out, _, excuse = judged
     excuse.apply(request)
-    for f in check_delivery(out, DELAY_S, DURATION_S).values():
+    for f in check_delivery(out, DELAY_S).values():
         assert f["p99"] - DELAY_S * 1e3 < P99_TOL_MS
 
 
@@ -129,7 +129,7 @@ def test_the_delay_median_is_the_delay(judged: Judged, request: pytest.FixtureRe
     # the relay holds each message to its stamp + the delay: only the hop from the relay is added
     controller, out, _, excuse = judged
     excuse.apply(request)
-    for f in check_delivery(out, DELAY_S, DURATION_S).values():
+    for f in check_delivery(out, DELAY_S).values():
         assert abs(f["p50"] - DELAY_S * 1e3) < MEDIAN_TOL_MS
 
 
@@ -164,7 +164,7 @@ def test_three_processes_deliver_everything_at_the_delay_and_track_like_the_simu
         assert mcap_log.info(out / name)["truncated"] is False, name
 
     # -- bytes, order both ways, nothing lost silently (the delay's median and tail: the two tests above) --
-    check_delivery(out, DELAY_S, DURATION_S)
+    check_delivery(out, DELAY_S)
 
     # -- node summaries (deadline misses are reported, not asserted: the machine is shared) --
     run = load(out)
@@ -181,8 +181,7 @@ def test_three_processes_deliver_everything_at_the_delay_and_track_like_the_simu
 
     # -- zero loss (a late message is refused for its age), tracking against the simulator ---------------
     excuse.apply(request)
-    figures = delivery(out)
-    assert figures["m2s"]["undelivered"] == 0 and figures["s2m"]["undelivered"] == 0
+    check_no_loss(out, DURATION_S)
     relay_summary = node_summary(out / "relay.mcap")
     assert relay_summary["m2s"]["released"] == len(seq_log(out / "master.mcap", topics.M2S_SENT))
     if controller in TRACK_OPEN:

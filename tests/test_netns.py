@@ -176,7 +176,7 @@ def test_the_delay_tail_through_the_namespaces_stays_within_its_bound(
 ) -> None:
     # real links between three network stacks add microseconds, not milliseconds
     judged[1].apply(request)
-    for f in check_delivery(judged[0], DELAY_S, DURATION_S).values():
+    for f in check_delivery(judged[0], DELAY_S).values():
         assert f["p99"] - DELAY_S * 1e3 < P99_TOL_MS
 
 
@@ -191,14 +191,14 @@ def test_relay_master_and_slave_in_three_namespaces_deliver_everything_at_the_de
         assert rx > 100 * DURATION_S / 1e-3 and tx > 100 * DURATION_S / 1e-3
     for name in ("master.mcap", "slave.mcap", "relay.mcap"):
         assert mcap_log.info(out / name)["truncated"] is False, name
-    figures = check_delivery(out, DELAY_S, DURATION_S)
+    figures = check_delivery(out, DELAY_S)
     run = load(out)
     assert run.ticks == round(DURATION_S / 1e-3)
     for role, sm in run.summaries.items():
         print(f"{role}: missed deadlines {sm['missed_deadlines']} (late {sm['late']}, skipped {sm['skipped']})")
         assert sm["dropped_malformed"] == 0 and sm["dropped_stale"] == 0
     excuse.apply(request)
-    check_no_loss(out)
+    check_no_loss(out, DURATION_S)
     for f in figures.values():
         assert abs(f["p50"] - DELAY_S * 1e3) < MEDIAN_TOL_MS
     check_tracking(out)

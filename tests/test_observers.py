@@ -126,7 +126,7 @@ def test_an_observer_cannot_slow_the_nodes_path(tmp_path: Path, mode: str, reque
     control, result = least_disturbed(attempt, judge, excuse=excuse)
     out, relay, observer = result["out"], result["relay"], result["observer"]
     assert result["rc"] == 0, result["text"][-2000:]
-    check_delivery(out, DELAY_S, DURATION_S)
+    check_delivery(out, DELAY_S)
     for role, summary in load(out).summaries.items():
         assert summary["final_mode"] == "run", f"{role} ended in {summary['final_mode']}"
     print(f"{mode} observer: relay hold error p99 {hold_p99_ms(result):.2f} ms, without it "
@@ -141,5 +141,5 @@ def test_an_observer_cannot_slow_the_nodes_path(tmp_path: Path, mode: str, reque
     for stream in topics.STREAMS:
         assert relay["observer"][stream]["offered"] > 0.5 * DURATION_S / 1e-3
     excuse.apply(request)  # the hold's tail beside the control run, zero loss: the machine's as much as the observer's
-    check_no_loss(out)
+    check_no_loss(out, DURATION_S)
     assert hold_p99_ms(result) < hold_p99_ms(control) + MARGIN_MS

@@ -214,8 +214,8 @@ def test_a_tcp_delay_below_zenoh_gives_the_delay_without_loss_and_tracks_like_th
     out = least_disturbed(attempt, judge_missed)
     for name in ("master.mcap", "slave.mcap", "relay.mcap"):
         assert mcap_log.info(out / name)["truncated"] is False, name
-    figures = check_delivery(out, DELAY_S, DURATION_S)
-    check_no_loss(out)
+    figures = check_delivery(out, DELAY_S)
+    check_no_loss(out, DURATION_S)
     for f in figures.values():
         assert abs(f["p50"] - DELAY_S * 1e3) < MEDIAN_TOL_MS
     run = load(out)

@@ -4,7 +4,9 @@ Live: `teleop up` while this test stops the relay (SIGSTOP) for 0.5 s, `STOP_AT_
 run (its start found from the first observer copy this test sees: stamp less seq periods, however late a
 loaded machine hands the copy over).  The messages held meanwhile are not
 lost: they arrive late (released after SIGCONT, up to 0.75 s after their stamp), which is within the
-nodes' max age, so they are accepted and counted as late, not lost.  Offline: a run directory whose
+nodes' max age, so they are accepted and counted as late, not lost (on a machine below its floor some
+come later still and are refused for their age: nothing lost is asserted on every run, nothing refused
+with the timing, `tests/retries.py`).  Offline: a run directory whose
 receiver recorded rejections on its diagnostics topic: those genuine seqs are "rejected" by reason, the
 others never seen are "lost".
 """
@@ -21,7 +23,9 @@ import time
 from pathlib import Path
 
 import msgpack
+import pytest
 import zenoh
+from retries import Excuse, excuse_if_below_floor, judge_missed
 
 from channel.zenoh_config import build_config
 from common import topics
@@ -56,7 +60,7 @@ def relay_pid(session: str, timeout_s: float = 20.0) -> int:
     raise AssertionError("no relay process")
 
 
-def test_messages_held_up_by_a_stalled_relay_are_late_not_lost(tmp_path: Path) -> None:
+def test_messages_held_up_by_a_stalled_relay_are_late_not_lost(tmp_path: Path, request: pytest.FixtureRequest) -> None:
     port, session = free_port(), f"late{free_port()}"
     cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", str(DURATION_S), "--delay", str(DELAY_S)]
     cmd += ["--out", str(tmp_path), "--port", str(port), "--session", session, "--quiet"]
@@ -94,17 +98,30 @@ def test_messages_held_up_by_a_stalled_relay_are_late_not_lost(tmp_path: Path) -
     text, _ = proc.communicate(timeout=DURATION_S + 90)
     figures = delivery(tmp_path)
     print(format_delivery(figures))
+    for d, f in figures.items():  # on any machine: a genuine message not accepted is counted, by its reason
+        assert f["lost"] == 0, (d, f)
+    assert "lost 0 (never arrived)" in text
+    # None refused, all accepted: a machine below its floor makes messages later still, refused for their age
+    excuse, (disturbed, _, why) = Excuse(), judge_missed(tmp_path)
+    excuse_if_below_floor(disturbed, why, excuse)
+    excuse.apply(request)
     for d, f in figures.items():
-        assert f["undelivered"] == 0 and f["lost"] == 0 and f["rejected"] == 0, (d, f)
+        assert f["undelivered"] == 0 and f["rejected"] == 0, (d, f)
         # about STOP_S at 1 kHz were held past the nodes' 50 ms watchdog
         assert f["late"] > 0.5 * (STOP_S - f["late_threshold_ms"] / 1e3) / 1e-3, (d, f["late"])
-    assert "late" in text and "lost 0 (never arrived)" in text
+    assert "late" in text
 
 
-def write_node(path: Path, topic: str, seqs: list[int], diagnostics: dict[int, str] | None = None) -> None:
-    """A node file with messages on `topic` and, optionally, diagnostics records of rejected seqs."""
+def write_node(
+    path: Path, topic: str, seqs: list[int], diagnostics: dict[int, str] | None = None, dropped: dict | None = None
+) -> None:
+    """A node file with messages on `topic` and, optionally, diagnostics records of rejected seqs and an exit
+    summary counting the refusals by reason (`dropped`)."""
     t = time.time_ns()
-    with mcap_log.Recorder(path, metadata={"config": {"json": json.dumps({"sim": {"delay_s": DELAY_S}})}}) as rec:
+    metadata = {"config": {"json": json.dumps({"sim": {"delay_s": DELAY_S}})}}
+    if dropped is not None:
+        metadata["summary"] = {"json": json.dumps({"dropped": dropped})}
+    with mcap_log.Recorder(path, metadata=metadata) as rec:
         if diagnostics is not None:
             streams = json.dumps([topics.M2S_DELIVERED, topics.S2M_DELIVERED])
             rec.add_metadata("diagnostics", {"topic": "slave/diagnostics", "reasons": json.dumps(REASONS),
@@ -128,3 +145,20 @@ def test_rejected_genuine_messages_are_told_apart_from_lost_ones(tmp_path: Path)
     assert (f["undelivered"], f["rejected"], f["lost"], f["lost_seqs"]) == (4, 3, 1, [50])
     assert f["rejected_by_reason"] == {"duplicate": 1, "too_old": 2}
     assert "lost 1 (never arrived), rejected 3 (duplicate 1, too_old 2)" in format_delivery({"m2s": f})
+
+
+def test_refusals_for_age_past_the_diagnostics_rate_limit_are_rejected_not_lost(tmp_path: Path) -> None:
+    """A late burst is refused faster than the diagnostics may record (100 a second per reason): the
+    receiver's summary still counts every refusal, so the seqs no record names are rejected for their age,
+    and only what no counter names is lost."""
+    sent = list(range(100))
+    write_node(tmp_path / "master.mcap", topics.M2S_SENT, sent)
+    missing = set(range(20, 60)) | {90}
+    got = [s for s in sent if s not in missing]
+    write_node(tmp_path / "slave.mcap", topics.M2S_DELIVERED, got, {20: "too_old", 21: "too_old"},
+               dropped={"too_old": 40})  # fmt: skip
+    write_node(tmp_path / "master.mcap.tmp", topics.S2M_DELIVERED, [])
+    f = delivery(tmp_path)["m2s"]
+    assert (f["undelivered"], f["rejected"], f["rejected_unrecorded"], f["lost"]) == (41, 40, 38, 1)
+    assert f["rejected_by_reason"] == {"too_old": 40}
+    assert "lost 1 (never arrived), rejected 40 (too_old 40; 38 of them counted past" in format_delivery({"m2s": f})

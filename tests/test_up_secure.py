@@ -138,11 +138,11 @@ def test_the_secured_run_loses_no_genuine_message(
     """Byte for byte and in order, what each node sent is what the other accepted, never early.  On a machine
     below its floor a message can be late and refused for its age: counted, so judged as timing."""
     out = secured[0]
-    check_delivery(out, DELAY_S, DURATION_S)
+    check_delivery(out, DELAY_S)
     excuse, (disturbed, _, why) = Excuse(), judge_missed(out)
     excuse_if_below_floor(disturbed, why, excuse)
     excuse.apply(request)
-    check_no_loss(out)
+    check_no_loss(out, DURATION_S)
 
 
 def test_the_observer_still_gets_the_relays_copies(

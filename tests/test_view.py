@@ -251,9 +251,9 @@ def test_teleop_view_beside_a_live_run_serves_typed_channels_at_its_rate_and_lea
     print(f"last m2s delay message: {seen}")
     # the nodes' delivery with the view beside them: in order, nothing lost silently; zero loss and the delay
     # within its bound on a machine at its floor
-    delivered = check_delivery(out, DELAY_S, DURATION_S)
+    delivered = check_delivery(out, DELAY_S)
     excuse.apply(request)  # the view (below the nodes' priority) keeps its rate only on a machine at its floor
-    check_no_loss(out)
+    check_no_loss(out, DURATION_S)
     for topic, rate in rates.items():
         assert abs(rate - RATE_HZ) <= RATE_HZ_TOL * RATE_HZ, topic
     assert abs(seen["one_way_ms"] - DELAY_S * 1e3) < P99_TOL_MS, seen  # the relay's release, from its own clock
