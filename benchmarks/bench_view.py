@@ -25,7 +25,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from teleop.report import delivery  # noqa: E402
+from teleop.delivery import delivery  # noqa: E402
 from teleop.up import free_port  # noqa: E402
 from teleop.view import DEFAULT_RATE_HZ  # noqa: E402
 

@@ -24,7 +24,8 @@ from typing import Any
 import zenoh
 
 from channel.zenoh_config import build_config
-from teleop.report import delivery, load
+from teleop.delivery import delivery
+from teleop.report import load
 from teleop.up import free_port
 
 REPO = Path(__file__).resolve().parents[1]

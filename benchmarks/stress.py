@@ -34,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common import topics  # noqa: E402
 from teleop import mcap_log  # noqa: E402
-from teleop.report import delivery  # noqa: E402
+from teleop.delivery import delivery  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 BUSY_CODE = "import time\nend = time.monotonic() + {s}\nwhile time.monotonic() < end:\n    pass\n"

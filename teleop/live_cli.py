@@ -22,9 +22,10 @@ from teleop.access import RunAccess
 
 
 def _report(args: argparse.Namespace) -> int:
+    from teleop.delivery import MASTER_FILE, SLAVE_FILE, one_way_delays_ms
     from teleop.files import checked_mcap
     from teleop.plots import plot_delays
-    from teleop.report import MASTER_FILE, SLAVE_FILE, one_way_delays_ms, report
+    from teleop.report import report
 
     if not Path(args.dir).is_dir():
         raise TeleopError(f"no such directory: {args.dir}")

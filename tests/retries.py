@@ -44,7 +44,8 @@ from typing import TypeVar
 import pytest
 
 from teleop.cost import us_per_step
-from teleop.report import delivery, load
+from teleop.delivery import delivery
+from teleop.report import load
 
 ATTEMPTS = 3
 MEDIAN_BOUND_MS = 1.0  # the one-way delay's median, off the delay (either way)

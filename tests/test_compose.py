@@ -42,7 +42,8 @@ from test_distributed import P99_TOL_MS
 
 from common import topics
 from teleop import mcap_log
-from teleop.report import delivery, load
+from teleop.delivery import delivery
+from teleop.report import load
 
 REPO = Path(__file__).resolve().parents[1]
 COMPOSE_DIR = REPO / "compose"

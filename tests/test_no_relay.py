@@ -15,7 +15,7 @@ from delivery import seq_log
 from test_distributed import REPO
 
 from common import topics
-from teleop.report import delivery
+from teleop.delivery import delivery
 from teleop.up import free_port
 
 DURATION_S = 2.0

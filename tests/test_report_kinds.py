@@ -34,7 +34,7 @@ from common.messages import MasterState
 from common.reasons import REASON_CODE
 from common.validation import REASONS
 from teleop import mcap_log
-from teleop.report import delivery, format_delivery
+from teleop.delivery import delivery, format_delivery
 from teleop.up import free_port
 
 REPO = Path(__file__).resolve().parents[1]
