@@ -25,11 +25,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -79,14 +81,20 @@ def run_loops(count: int, args: argparse.Namespace, work_us: float) -> Run:
     return Run(*(max(r[key] for r in results) for key in ("missed", "period_p99_ms", "period_max_ms")), work_us)
 
 
-def run_system(args: argparse.Namespace) -> Run:
+def run_system(args: argparse.Namespace) -> Run | None:
     """`teleop up` for the same length, the worse of its two nodes; prints the nodes' tick CPU p50 (the loop
-    thread's CPU time over the tick) beside their tick work."""
-    with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", repr(args.seconds), "--out", tmp, "--quiet"]
-        cmd += ["--rt-priority", str(args.rt_priority), "--spin", repr(args.spin)]
-        text = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
-    lines = [line for line in text.splitlines() if line.startswith(("master: {", "slave: {"))]
+    thread's CPU time over the tick) beside their tick work.  None when `teleop up` failed: its stderr's
+    last line is printed and its run directory kept, with the three processes' logs."""
+    tmp = tempfile.mkdtemp(prefix="bench_floor_")
+    cmd = [sys.executable, "-m", "teleop.cli", "up", "--duration", repr(args.seconds), "--out", tmp, "--quiet"]
+    cmd += ["--rt-priority", str(args.rt_priority), "--spin", repr(args.spin)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or ["(no stderr)"])[-1]
+        print(f"  system: teleop up exited {proc.returncode}: {last}; kept {tmp}", flush=True)
+        return None
+    shutil.rmtree(tmp)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith(("master: {", "slave: {"))]
     nodes = [json.loads(line.split(": ", 1)[1]) for line in lines]
     missed = max(s["missed_deadlines"] / s["scheduled_ticks"] for s in nodes)
     works = ", ".join(f"{s['role']} {s['tick_work_us_p50']:.0f} / {s['tick_cpu_us_p50']:.0f}" for s in nodes)
@@ -110,7 +118,7 @@ def main() -> None:
     if args.worker:
         worker(args.seconds, args.work_us, args.start_ns, args.rt_priority, args.spin)
         return
-    configs = {
+    configs: dict[str, Callable[[], Run | None]] = {
         "bare": lambda: run_loops(1, args, 0.0),
         "work": lambda: run_loops(1, args, args.work_us),
         "two": lambda: run_loops(2, args, args.work_us),
@@ -118,12 +126,16 @@ def main() -> None:
     if not args.no_system:
         configs["system"] = lambda: run_system(args)
     results: dict[str, list[Run]] = {name: [] for name in configs}
+    failed: dict[str, int] = {}
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.hogs)]
     try:
         for r in range(args.rounds):
             for name, run in configs.items():
-                results[name].append(run())
-                x = results[name][-1]
+                x = run()
+                if x is None:
+                    failed[name] = failed.get(name, 0) + 1
+                    continue
+                results[name].append(x)
                 print(f"round {r + 1} {name:6s}: missed {x.missed:.3%}, period p99 {x.period_p99_ms:.3f} ms, "
                       f"max {x.period_max_ms:.3f} ms, work p50 {x.work_us:.0f} us", flush=True)  # fmt: skip
     finally:
@@ -134,9 +146,14 @@ def main() -> None:
     print("| configuration | missed deadlines | period p99 ms | period max ms | tick work p50 µs |")
     print("|---|---|---|---|---|")
     for name, runs in results.items():
+        if not runs:
+            print(f"| {name} | every round failed | | | |")
+            continue
         m = {key: statistics.median(getattr(x, key) for x in runs) for key in (f.name for f in fields(Run))}
         figures = f"{m['missed']:.3%} | {m['period_p99_ms']:.3f} | {m['period_max_ms']:.3f} | {m['work_us']:.0f}"
         print(f"| {name} | {figures} |")
+    for name, n in failed.items():
+        print(f"{name}: {n} of {args.rounds} rounds failed (not in the medians)")
 
 
 if __name__ == "__main__":
