@@ -39,6 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from channel.loop import DEFAULT_SPIN_S, LoopTimer  # noqa: E402
 from channel.realtime import LOOP_RT_PRIORITY, make_realtime  # noqa: E402
+from teleop.report import format_parts  # noqa: E402
 
 PERIOD_S = 1e-3
 
@@ -99,6 +100,8 @@ def run_system(args: argparse.Namespace) -> Run | None:
     missed = max(s["missed_deadlines"] / s["scheduled_ticks"] for s in nodes)
     works = ", ".join(f"{s['role']} {s['tick_work_us_p50']:.0f} / {s['tick_cpu_us_p50']:.0f}" for s in nodes)
     print(f"  system tick work / its CPU time, p50 µs: {works}", flush=True)
+    for s in nodes:
+        print(f"  {s['role']}'s tick by part: {format_parts(s['tick_parts_us_p50'])}", flush=True)
     worst = (max(s[key] for s in nodes) for key in ("period_p99_ms", "period_max_ms", "tick_work_us_p50"))
     return Run(missed, *worst)
 

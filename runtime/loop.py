@@ -57,6 +57,34 @@ class SafetyTransition:
 
 
 @dataclass(frozen=True)
+class TickParts:
+    """Median µs of each part of a tick, in the loop's order: the measurement and controller half
+    (`tick.control`), the safety layer, the outgoing message and the state record (stamp, encode, fields),
+    the plant step (`tick.advance`), and the three queue puts (sender, sent message, state)."""
+
+    control_us: float
+    safety_us: float
+    message_us: float
+    advance_us: float
+    queues_us: float
+
+
+class PartTimes:
+    """The last `capacity` ticks' part durations (ns), for the summary's `TickParts`."""
+
+    def __init__(self, capacity: int) -> None:
+        self._rings = tuple(IntRing(capacity) for _ in range(5))
+
+    def add(self, *boundaries_ns: int) -> None:
+        """Six time stamps: the tick's start, then the end of each part."""
+        for ring, start, end in zip(self._rings, boundaries_ns, boundaries_ns[1:], strict=False):
+            ring.append(end - start)
+
+    def medians(self) -> TickParts:
+        return TickParts(*(percentile(ring.sorted(), 50) / 1e3 for ring in self._rings))
+
+
+@dataclass(frozen=True)
 class LoopFigures:
     """What the loop reports: its ticks and deadlines, periods, tick work, and the safety modes."""
 
@@ -74,6 +102,7 @@ class LoopFigures:
     tick_work_us_p50: float
     tick_work_us_p99: float
     tick_cpu_us_p50: float  # the loop thread's CPU time within each tick's wall span: what it computed, not waited
+    tick_parts_us_p50: TickParts
     stopped_by_signal: bool
     safety_transitions: tuple[SafetyTransition, ...]
     final_mode: str
@@ -189,7 +218,9 @@ def run_loop(
     applied: Actuation | None = None
     step_ns = IntRing(WORK_HISTORY)  # bounded: a long run must not grow the process
     cpu_ns = IntRing(WORK_HISTORY)
+    parts = PartTimes(WORK_HISTORY)
     thread_ns = time.thread_time_ns
+    now_ns = time.perf_counter_ns
     pack = Packer().pack
     put, message, record_state = streams.sender.put, recorder.message, recorder.state
     sent_topic, state_topic = streams.sent_topic, streams.state_topic
@@ -215,11 +246,13 @@ def run_loop(
         first = k if first < 0 else first
         previous = k
         rx = inbox.newest()
-        c0 = time.perf_counter_ns()
+        c0 = now_ns()
         u0 = thread_ns()  # inside the wall span, so a tick's CPU time never exceeds it
         out = tick.control(side, state, k, k * dt, rx)
+        c1 = now_ns()
         stamp = clock_ns()
         applied = guard.apply(k, stamp, inbox.last_fresh_ns, control.estop.is_set(), out)
+        c2 = now_ns()
         wire = to_dict(out.outgoing)
         wire["t_send_s"] = stamp / 1e9  # the wall-clock send stamp the relay holds by (the half put k * dt)
         payload = pack(wire)
@@ -233,14 +266,18 @@ def run_loop(
         record["tick"] = k
         record["rx_seq"] = rx.seq
         record["missed"] = missed
+        c3 = now_ns()
         state = tick.advance(side, out.state, applied)
+        c4 = now_ns()
         # Queued last: a queue put wakes the sender's and the recorder's thread, which then want the GIL;
         # the loop goes back to sleep right after, so they take it then, not in the middle of the tick.
         put(payload)
         message(sent_topic, payload, stamp, stamp, schema)
         record_state(state_topic, record, stamp)
         cpu_ns.append(thread_ns() - u0)
-        step_ns.append(time.perf_counter_ns() - c0)
+        c5 = now_ns()
+        step_ns.append(c5 - c0)
+        parts.add(c0, c1, c2, c3, c4, c5)
         if master and progress and time.monotonic() - last_progress >= PROGRESS_EVERY_S:
             last_progress = time.monotonic()
             progress = say_progress(f"progress {k * dt:.1f} {n * dt:.1f} missed {missed}")
@@ -266,6 +303,7 @@ def run_loop(
         tick_work_us_p50=percentile(work, 50) / 1e3,
         tick_work_us_p99=percentile(work, 99) / 1e3,
         tick_cpu_us_p50=percentile(cpu_ns.sorted(), 50) / 1e3,
+        tick_parts_us_p50=parts.medians(),
         stopped_by_signal=stop.is_set(),
         safety_transitions=tuple(guard.transitions),
         final_mode=guard.state.mode,

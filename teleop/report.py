@@ -210,6 +210,11 @@ def effective_delay_ticks(run: LiveRun) -> dict[str, float]:
     return out
 
 
+def format_parts(parts: dict[str, float]) -> str:
+    """A tick's parts as the node's summary gives them (`runtime.loop.TickParts`), medians in µs."""
+    return ", ".join(f"{name.removesuffix('_us')} {us:.0f}" for name, us in parts.items()) + " µs"
+
+
 def report(run_dir: str | Path, cost_us: float | None = None) -> tuple[dict[str, Any], str]:
     """The metrics row and the printout of a live run directory."""
     from teleop import tables
@@ -238,6 +243,7 @@ def report(run_dir: str | Path, cost_us: float | None = None) -> tuple[dict[str,
             f"{sm.get('period_p99_ms', math.nan):.3f} ms max {sm.get('period_max_ms', math.nan):.3f} ms"
             + (f"; tick work p50 {sm['tick_work_us_p50']:.0f} µs" if "tick_work_us_p50" in sm else "")
             + (f" (its CPU time {sm['tick_cpu_us_p50']:.0f} µs)" if "tick_cpu_us_p50" in sm else "")
+            + (f" [{format_parts(sm['tick_parts_us_p50'])}]" if "tick_parts_us_p50" in sm else "")
             + (f"; first tick {sm['first_tick']} (late start)" if sm.get("first_tick", 0) > 0 else "")
         )
     return {**r, "delivery": figures, "effective_delay_ticks": eff, "clock": clocks}, "\n".join(lines)

@@ -153,6 +153,16 @@ def test_a_ticks_cpu_time_never_exceeds_its_wall_time(judged: Judged) -> None:
             assert 0 < summary["tick_cpu_us_p50"] <= summary["tick_work_us_p50"], (role, summary)
 
 
+def test_each_part_of_a_tick_takes_time_and_no_more_than_the_tick(judged: Judged) -> None:
+    # every part is a span inside its tick, so its median lies between zero and the tick's median
+    _, out, _, _ = judged
+    for role, summary in load(out).summaries.items():
+        if role in ("master", "slave"):
+            parts = summary["tick_parts_us_p50"]
+            assert set(parts) == {"control_us", "safety_us", "message_us", "advance_us", "queues_us"}, parts
+            assert all(0 < us <= summary["tick_work_us_p50"] for us in parts.values()), (role, summary)
+
+
 def test_three_processes_deliver_everything_at_the_delay_and_track_like_the_simulator(
     judged: Judged, request: pytest.FixtureRequest
 ) -> None:

@@ -14,6 +14,7 @@ import pytest
 from common import messages, topics
 from common.codec import encode
 from runtime.inbox import Inbox, as_batch
+from runtime.loop import PartTimes, TickParts
 from runtime.recorder import RecorderThread
 from teleop import mcap_log
 
@@ -126,3 +127,16 @@ def test_report_aligns_the_two_state_streams_by_tick_and_holds_a_skipped_tick(tm
     assert run.signals["contact"].dtype == bool and run.signals["contact"][:, 0].sum() == 4
     assert set(run.master) == {"s"} and set(run.slave) == {"s"}
     assert run.rx_seq_slave[0] == -3 and run.delay_s == 0.002
+
+
+def test_part_times_give_each_parts_median_in_the_loops_order() -> None:
+    # six stamps bound five consecutive parts of one tick; over three ticks each part's median is its middle value
+    parts = PartTimes(10)
+    for scale in (1, 3, 2):
+        stamps = [0]
+        for took_us in (40, 8, 9, 10, 4):
+            stamps.append(stamps[-1] + took_us * 1000 * scale)
+        parts.add(*stamps)
+    assert parts.medians() == TickParts(
+        control_us=80.0, safety_us=16.0, message_us=18.0, advance_us=20.0, queues_us=8.0
+    )
