@@ -39,6 +39,7 @@ PROGRESS_EVERY_S = 1.0
 SAFETY_EVENTS = {"safe": "link down: safe state", "run": "link up again: run", "estop": "e-stop"}
 SLAVE_PHASE = 0.5  # of a period: the slave loop's offset from the master's
 WORK_HISTORY = 60_000  # tick work times kept for the summary's percentiles (the last minute at 1 kHz)
+PART_EVERY = 7  # ticks between two samples of a tick's parts: a prime, so no power-of-two or decimal cadence aliases
 
 
 @dataclass(frozen=True)
@@ -58,27 +59,36 @@ class SafetyTransition:
 
 @dataclass(frozen=True)
 class TickParts:
-    """Median µs of each part of a tick, in the loop's order: the measurement and controller half
-    (`tick.control`), the safety layer, the outgoing message and the state record (stamp, encode, fields),
-    the plant step (`tick.advance`), and the three queue puts (sender, sent message, state)."""
+    """Median µs of each part of a tick, over every `PART_EVERY`-th tick, in the loop's order: the measurement
+    and controller half (`tick.control`), the safety layer, the outgoing message and the state record (stamp,
+    encode, fields), the plant step (`tick.advance`), the three queue puts (sender, sent message, state); and
+    the whole of those same ticks."""
 
     control_us: float
     safety_us: float
     message_us: float
     advance_us: float
     queues_us: float
+    whole_us: float
 
 
 class PartTimes:
-    """The last `capacity` ticks' part durations (ns), for the summary's `TickParts`."""
+    """The last `capacity` sampled ticks' part durations (ns), for the summary's `TickParts`."""
 
     def __init__(self, capacity: int) -> None:
-        self._rings = tuple(IntRing(capacity) for _ in range(5))
+        self._rings = tuple(IntRing(capacity) for _ in range(6))
 
-    def add(self, *boundaries_ns: int) -> None:
-        """Six time stamps: the tick's start, then the end of each part."""
-        for ring, start, end in zip(self._rings, boundaries_ns, boundaries_ns[1:], strict=False):
-            ring.append(end - start)
+    def add(
+        self, start_ns: int, control_ns: int, safety_ns: int, message_ns: int, advance_ns: int, end_ns: int
+    ) -> None:
+        """The tick's start and the end of each of its five parts (clock stamps, ns)."""
+        control, safety, message, advance, queues, whole = self._rings
+        control.append(control_ns - start_ns)
+        safety.append(safety_ns - control_ns)
+        message.append(message_ns - safety_ns)
+        advance.append(advance_ns - message_ns)
+        queues.append(end_ns - advance_ns)
+        whole.append(end_ns - start_ns)
 
     def medians(self) -> TickParts:
         return TickParts(*(percentile(ring.sorted(), 50) / 1e3 for ring in self._rings))
@@ -218,7 +228,7 @@ def run_loop(
     applied: Actuation | None = None
     step_ns = IntRing(WORK_HISTORY)  # bounded: a long run must not grow the process
     cpu_ns = IntRing(WORK_HISTORY)
-    parts = PartTimes(WORK_HISTORY)
+    parts = PartTimes(WORK_HISTORY // PART_EVERY)
     thread_ns = time.thread_time_ns
     now_ns = time.perf_counter_ns
     pack = Packer().pack
@@ -277,7 +287,8 @@ def run_loop(
         cpu_ns.append(thread_ns() - u0)
         c5 = now_ns()
         step_ns.append(c5 - c0)
-        parts.add(c0, c1, c2, c3, c4, c5)
+        if k % PART_EVERY == 0:
+            parts.add(c0, c1, c2, c3, c4, c5)
         if master and progress and time.monotonic() - last_progress >= PROGRESS_EVERY_S:
             last_progress = time.monotonic()
             progress = say_progress(f"progress {k * dt:.1f} {n * dt:.1f} missed {missed}")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +61,7 @@ def _sim(args: argparse.Namespace) -> int:
     return 0
 
 
-def _known_columns(names: Any, columns: dict[str, Any]) -> None:
+def _known_columns(names: Iterable[str], columns: Mapping[str, object]) -> None:
     """Raise TeleopError (one line, exit 2) on a name that is no column of the comparison."""
     unknown = [c for c in names if c not in columns]
     if unknown:

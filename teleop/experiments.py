@@ -59,19 +59,19 @@ class Column:
     params: ControllerParams | None = None
 
 
+# issue 11: aflcp with a master damper the operator pushes through (it funds the channel) and a faster sliding
+# surface, beside the transparent default; the README gives the price and the window it holds in
+AFLCP_DAMPED = AFLCPParams(lam=20.0, master_damping_nms_per_rad=0.185)
+
+
 def _columns() -> dict[str, Column]:
     out = {}
     for c in CONTROLLERS:
         out[c] = Column(c, c)
         if c == "wave":  # issue 11: the matched row beside the thesis's unmatched one
             out["wave_matched"] = Column("wave_matched", "wave", WaveParams(matching="impedance"))
-    # issue 11: aflcp with a master damper the operator pushes through (it funds the channel) and a faster
-    # sliding surface, beside the transparent default; the README gives the price and the window it holds in
     out["aflcp_damped"] = Column("aflcp_damped", "aflcp", AFLCP_DAMPED)
     return out
-
-
-AFLCP_DAMPED = AFLCPParams(lam=20.0, master_damping_nms_per_rad=0.185)
 
 
 COLUMNS = _columns()

@@ -154,13 +154,15 @@ def test_a_ticks_cpu_time_never_exceeds_its_wall_time(judged: Judged) -> None:
 
 
 def test_each_part_of_a_tick_takes_time_and_no_more_than_the_tick(judged: Judged) -> None:
-    # every part is a span inside its tick, so its median lies between zero and the tick's median
+    # every part is a span inside its tick, so over the same sampled ticks its median lies between zero and
+    # the whole tick's median
     _, out, _, _ = judged
     for role, summary in load(out).summaries.items():
         if role in ("master", "slave"):
-            parts = summary["tick_parts_us_p50"]
+            parts = dict(summary["tick_parts_us_p50"])
+            whole = parts.pop("whole_us")
             assert set(parts) == {"control_us", "safety_us", "message_us", "advance_us", "queues_us"}, parts
-            assert all(0 < us <= summary["tick_work_us_p50"] for us in parts.values()), (role, summary)
+            assert all(0 < us <= whole for us in parts.values()), (role, parts, whole)
 
 
 def test_three_processes_deliver_everything_at_the_delay_and_track_like_the_simulator(

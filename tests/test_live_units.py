@@ -137,6 +137,7 @@ def test_part_times_give_each_parts_median_in_the_loops_order() -> None:
         for took_us in (40, 8, 9, 10, 4):
             stamps.append(stamps[-1] + took_us * 1000 * scale)
         parts.add(*stamps)
-    assert parts.medians() == TickParts(
-        control_us=80.0, safety_us=16.0, message_us=18.0, advance_us=20.0, queues_us=8.0
+    expected = TickParts(
+        control_us=80.0, safety_us=16.0, message_us=18.0, advance_us=20.0, queues_us=8.0, whole_us=142.0
     )
+    assert parts.medians() == expected

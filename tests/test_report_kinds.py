@@ -140,7 +140,6 @@ def test_rejected_genuine_messages_are_told_apart_from_lost_ones(tmp_path: Path)
     write_node(tmp_path / "master.mcap", topics.M2S_SENT, sent)
     got = [s for s in sent if s not in (10, 11, 12, 50)]
     write_node(tmp_path / "slave.mcap", topics.M2S_DELIVERED, got, {10: "too_old", 11: "too_old", 12: "duplicate"})
-    write_node(tmp_path / "master.mcap.tmp", topics.S2M_DELIVERED, [])
     f = delivery(tmp_path)["m2s"]
     assert (f["undelivered"], f["rejected"], f["lost"], f["lost_seqs"]) == (4, 3, 1, [50])
     assert f["rejected_by_reason"] == {"duplicate": 1, "too_old": 2}
@@ -157,7 +156,6 @@ def test_refusals_for_age_past_the_diagnostics_rate_limit_are_rejected_not_lost(
     got = [s for s in sent if s not in missing]
     write_node(tmp_path / "slave.mcap", topics.M2S_DELIVERED, got, {20: "too_old", 21: "too_old"},
                dropped={"too_old": 40})  # fmt: skip
-    write_node(tmp_path / "master.mcap.tmp", topics.S2M_DELIVERED, [])
     f = delivery(tmp_path)["m2s"]
     assert (f["undelivered"], f["rejected"], f["rejected_unrecorded"], f["lost"]) == (41, 40, 38, 1)
     assert f["rejected_by_reason"] == {"too_old": 40}
