@@ -80,12 +80,12 @@ def _law(side: tick.Side) -> _Law:
     step, xs = aflc._appendix_c_step(p.fuzzy, 1, side.period_s), p.premises == "xs"
     if side.role == "master":
         gains = np.array((p.lam, p.k_dm, p.d_hat, p.c_hat, p.g_hat, p.m_hat_bar, p.b_hat_bar, p.g_hat_bar))
-        own, far, out = np.zeros((3, 1)), np.zeros((5, 1)), np.empty((4, 1))
+        own, far, out = np.zeros((3, 1)), np.zeros((5, 1)), np.empty((5, 1))
         scope = p.precaution_scope == "fuzzy"
         return _Law(lambda: aflc._master_law(gains, p.precaution, scope, own, far, xs, *sets, theta, xi, step, out),
                     own, out)  # fmt: skip
     gains = np.array((p.lam, p.k_ds, p.d_hat, p.c_hat, p.g_hat))
-    own, far, out = np.zeros((4, 1)), np.zeros((3, 1)), np.empty((3, 1))
+    own, far, out = np.zeros((4, 1)), np.zeros((3, 1)), np.empty((4, 1))
     return _Law(lambda: aflc._slave_law(gains, own, far, xs, *sets, theta, xi, step, out), own, out)
 
 
@@ -94,7 +94,7 @@ class _Kernels:
 
     def __init__(self, side: tick.Side) -> None:
         self.side, self.law = side, _law(side)
-        self.arm, self.wall = plant._arm_table(side.plant, 1), environment.table(side.env, 1)
+        self.arm, self.wall = plant.arm_table(side.plant, 1), environment.table(side.env, 1)
         self.inputs, self.arm_out = np.zeros((5, 1)), np.empty((4, 1))
 
     def control(self) -> None:
@@ -139,8 +139,9 @@ class _Lean(_Kernels):
         wire = {"v": 1, "k": self.side.role, "seq": self.k, "t_send_s": time.time(), "q_rad": self.q,
                 "dq_rad_s": self.dq, "ddq_rad_s2": self.ddq, "tau_nm": self.felt, "echo_tau_nm": 0.0}  # fmt: skip
         record = {"t_s": t_s, "q": self.q, "dq": self.dq, "tau": self.felt, "tau_c": torque,
-                  "s": float(out[-2, 0]), "fuzzy_nm": float(out[-1, 0]), "mode": 0, "safe": 0,
-                  "tau_applied": self.torque, "tick": self.k, "rx_seq": -1, "missed": 0}  # fmt: skip
+                  "s": float(out[-3, 0]), "fuzzy_nm": float(out[-2, 0]), "theta_norm": float(out[-1, 0]),
+                  "mode": 0, "safe": 0, "tau_applied": self.torque, "tick": self.k, "rx_seq": -1,
+                  "missed": 0}  # fmt: skip
         payload = self.pack(wire)
         for box, item in zip(self.queues, (payload, payload, record), strict=True):
             box.put(item)

@@ -27,8 +27,14 @@ _FIELDS: dict[str, tuple[str, ...]] = {
 }
 
 
-def _plain(value: Any, name: str) -> Any:
-    """A field value as a plain Python scalar (a batch of one is unwrapped)."""
+_PLAIN: dict[str, tuple[tuple[str, type], ...]] = {
+    kind: tuple((name, bool if name in _BOOL_FIELDS else int if name in _INT_FIELDS else float) for name in names)
+    for kind, names in _FIELDS.items()
+}  # each field and the Python type it goes on the wire as
+
+
+def _plain(value: Any, name: str, kind: type) -> Any:
+    """A field value as a plain Python scalar of `kind` (a batch of one is unwrapped)."""
     if isinstance(value, np.ndarray):
         if value.size != 1:
             raise MessageError(
@@ -37,19 +43,15 @@ def _plain(value: Any, name: str) -> Any:
         value = value.item()
     elif isinstance(value, np.generic):
         value = value.item()
-    if name in _BOOL_FIELDS:
-        return bool(value)
-    if name in _INT_FIELDS:
-        return int(value)
-    return float(value)
+    return kind(value)
 
 
 def to_dict(msg: Message) -> dict[str, Any]:
     """The wire map of a message, as plain Python values."""
     kind = KIND_OF[type(msg)]
     out: dict[str, Any] = {"v": SCHEMA_VERSION, "k": kind}
-    for name in _FIELDS[kind]:
-        out[name] = _plain(getattr(msg, name), name)
+    for name, as_type in _PLAIN[kind]:
+        out[name] = _plain(getattr(msg, name), name, as_type)
     return out
 
 

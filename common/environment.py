@@ -53,14 +53,16 @@ def _sense(wall, damped, q, dq, tau, contact):  # type: ignore[no-untyped-def]
         contact[b] = q[b] > position and (stiffness > 0.0 or damping > 0.0)
 
 
-def sense(env: EnvParams, q_rad: Vec, dq_rad_s: Vec | float = 0.0) -> tuple[Vec, Vec]:
+def sense(env: EnvParams, q_rad: Vec, dq_rad_s: Vec | float = 0.0, wall: Vec | None = None) -> tuple[Vec, Vec]:
     """The environment torque on the slave (N m, eq. 4.1 plus the wall's damping unless it is a single 0;
-    <= 0) and its contact sensor (past the contact position of a wall), per scenario, shaped as q."""
+    <= 0) and its contact sensor (past the contact position of a wall), per scenario, shaped as q.
+    `wall`: `table(env, q.size)`, when the caller keeps it."""
     q, dq = _writable(q_rad), np.asarray(dq_rad_s, dtype=float)
     dq = _writable(dq) if dq.shape == q.shape else np.full(q.shape, dq)
     n = q.size
     tau, contact = np.empty(n), np.empty(n, dtype=bool)
-    _sense(table(env, n), not _is_zero(env.damping_nms_per_rad), q.reshape(-1), dq.reshape(-1), tau, contact)
+    wall = table(env, n) if wall is None else wall
+    _sense(wall, not _is_zero(env.damping_nms_per_rad), q.reshape(-1), dq.reshape(-1), tau, contact)
     return tau.reshape(q.shape), contact.reshape(q.shape)
 
 

@@ -30,9 +30,24 @@ def built_once(cached: Callable[..., T], build: Callable[..., T], *args: Any) ->
         return build(*args)
 
 
+def _all_arrays(values: tuple[Any, ...]) -> bool:
+    """Whether every value is an ndarray (a loop: cheaper per call than all() over a generator)."""
+    for v in values:  # noqa: SIM110
+        if type(v) is not np.ndarray:
+            return False
+    return True
+
+
 def rows(values: tuple[Scalar | bool, ...], batch: int) -> Vec:
     """(len(values), B) float64: each value one per scenario, or one for all."""
     if batch == 1:  # a live node's batch: the values as numbers (an array of any other size still raises)
+        if _all_arrays(values):
+            try:
+                out = np.array(values, dtype=float)  # (n, 1) from arrays of one value each
+                if out.size == len(values):
+                    return out.reshape(-1, 1)
+            except ValueError:  # of unequal shapes: one at a time, below
+                pass
         return np.array([v.item() if type(v) is np.ndarray else v for v in values], dtype=float).reshape(-1, 1)
     out = np.empty((len(values), batch))
     for i, value in enumerate(values):

@@ -134,7 +134,7 @@ def _build_arm_table(p: Arm, batch: int) -> Vec:
 _cached_arm_table = lru_cache(maxsize=64)(_build_arm_table)
 
 
-def _arm_table(p: Arm, batch: int) -> Vec:
+def arm_table(p: Arm, batch: int) -> Vec:
     """(arms, 11, B) float64, the arms' parameters per scenario (built once per parameter values), rows:
     0 D = m L^2 / 3, 1 L, 2 m, 3 g, 4 payload m_p, 5 its pick-up time, 6 viscous c, 7 F_c, 8 F_s - F_c,
     9 v_s, 10 the actuator gain k_a."""
@@ -199,6 +199,7 @@ def step(
     substeps: int = 1,
     env: EnvParams | None = None,
     external_nm: Vec | float = 0.0,
+    tables: tuple[Vec, Vec] | None = None,
 ) -> PlantState:
     """Advance the arm by dt under a held actuator torque (plus a held external
     torque such as the operator's, and the environment's).
@@ -215,14 +216,15 @@ def step(
     end, torque - c (v - v0), is returned for the next tick's measurement (a
     motor-torque reading through the nominal torque constant).  This keeps the
     PD loop of 4.2 (K2 / D = 7.5e4 1/s) stable at a 1 ms step, where explicit
-    Euler diverges.
+    Euler diverges.  `tables`: `arm_table(p, B)` and `environment.table(env, B)`, when the caller keeps them.
     """
     batch = np.shape(s.q_rad)[0]
     out = np.empty((4, batch))
     signals = (s.q_rad, s.dq_rad_s, torque_nm, damping_nms_per_rad, external_nm)
+    arm, wall = (arm_table(p, batch), environment.table(env, batch)) if tables is None else tables
     _integrate(
-        _arm_table(p, batch),
-        environment.table(env, batch),
+        arm,
+        wall,
         rows(signals, batch),
         float(s.t_s),
         int(substeps),

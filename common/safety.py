@@ -135,7 +135,10 @@ def limit(actuation: Actuation, dq: object, params: SafetyParams) -> Actuation:
         c = max(_scalar(actuation.damping_nms_per_rad), params.c_safe_nms_per_rad)
         return Actuation(torque_nm=np.zeros(np.shape(actuation.torque_nm) or (1,)), damping_nms_per_rad=c)
     bound = params.torque_max_nm
-    tau = _scalar(actuation.torque_nm)
+    torque = actuation.torque_nm
+    tau = _scalar(torque)
+    if -bound <= tau <= bound and type(torque) is np.ndarray and torque.shape == (1,) and torque.dtype == float:
+        return actuation  # within the limit (NaN is not), already a batch of one
     tau = 0.0 if math.isnan(tau) else min(max(tau, -bound), bound)  # a diverged controller: nothing, rather than NaN
     return Actuation(torque_nm=np.array([tau]), damping_nms_per_rad=actuation.damping_nms_per_rad)
 

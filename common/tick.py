@@ -71,14 +71,25 @@ class Side:
 
 
 @dataclass(frozen=True)
+class Tables:
+    """The side's arm and wall as the compiled loops read them (`plant.arm_table`, `environment.table`),
+    built once for the run's batch (read, never written)."""
+
+    arm: Vec
+    wall: Vec
+
+
+@dataclass(frozen=True)
 class SideState:
     """The controller half's state, the plant's, the external torque held over the period (tau_h),
-    and the slave's environment in force over the period (a stiffness schedule's, or None: the side's)."""
+    the slave's environment in force over the period (a stiffness schedule's, or None: the side's),
+    and the side's `Tables`."""
 
     controller: Any
     plant: plant.PlantState
     external_nm: Vec | float = 0.0
     env_now: EnvParams | None = None
+    tables: Tables | None = None
 
 
 @dataclass(frozen=True)
@@ -121,7 +132,8 @@ def slave_side(setup: Setup) -> Side:
 def initial(side: Side, batch: int) -> SideState:
     """The side at rest, its controller half fresh."""
     init = side.scheme.master_init if side.role == "master" else side.scheme.slave_init
-    return SideState(init(side.controller, batch), plant.initial_state(batch))
+    tables = Tables(plant.arm_table(side.plant, batch), environment.table(side.env, batch))
+    return SideState(init(side.controller, batch), plant.initial_state(batch), tables=tables)
 
 
 def prior(side: Side, batch: int) -> Message:
@@ -142,15 +154,18 @@ def control(side: Side, state: SideState, k: int, t_s: float, received: Message)
         meas = Measurement(k, t_s, arm.q_rad, arm.dq_rad_s, arm.ddq_rad_s2, tau_h, _no_contact(arm), arm.tau_act_nm)
         half, act, tx = side.scheme.master_step(side.controller, state.controller, meas, received, side.period_s)
         signals = {"q_m": arm.q_rad, "dq_m": arm.dq_rad_s, "tau_h": tau_h, "tau_mc": act.torque_nm}
-        return TickOutput(SideState(half, arm, tau_h), act, tx, signals, side.scheme.master_internals(half))
+        out = SideState(half, arm, tau_h, tables=state.tables)
+        return TickOutput(out, act, tx, signals, side.scheme.master_internals(half))
     assert side.env is not None, "a slave side needs an environment"
     env = environment.at(side.env, t_s)
-    tau_e, contact = environment.sense(env, arm.q_rad, arm.dq_rad_s)
+    wall = state.tables.wall if state.tables is not None and env is side.env else None
+    tau_e, contact = environment.sense(env, arm.q_rad, arm.dq_rad_s, wall)
     meas = Measurement(k, t_s, arm.q_rad, arm.dq_rad_s, arm.ddq_rad_s2, tau_e, contact, arm.tau_act_nm)
     half, act, tx = side.scheme.slave_step(side.controller, state.controller, meas, received, side.period_s)
     signals = {"q_s": arm.q_rad, "dq_s": arm.dq_rad_s, "tau_sc": act.torque_nm, "tau_e": tau_e, "contact": contact}
     now = None if env is side.env else env
-    return TickOutput(SideState(half, arm, env_now=now), act, tx, signals, side.scheme.slave_internals(half))
+    out = SideState(half, arm, env_now=now, tables=state.tables)
+    return TickOutput(out, act, tx, signals, side.scheme.slave_internals(half))
 
 
 def _no_contact(arm: plant.PlantState) -> Vec:
@@ -159,6 +174,8 @@ def _no_contact(arm: plant.PlantState) -> Vec:
 
 def advance(side: Side, state: SideState, actuation: Actuation) -> SideState:
     """The plant over one period under `actuation` (`common.plant.step`, B.30)."""
+    tables = state.tables
+    kept = None if tables is None or state.env_now is not None else (tables.arm, tables.wall)
     arm = plant.step(
         side.plant,
         state.plant,
@@ -168,13 +185,15 @@ def advance(side: Side, state: SideState, actuation: Actuation) -> SideState:
         side.substeps,
         side.env if state.env_now is None else state.env_now,
         state.external_nm,
+        kept,
     )
-    return SideState(state.controller, arm, state.external_nm, state.env_now)
+    return SideState(state.controller, arm, state.external_nm, state.env_now, tables)
 
 
 def hold(side: Side, state: SideState, actuation: Actuation, t_s: float) -> SideState:
     """A tick that never ran (the loop was a period behind): the plant moves on under the held actuation,
     the master's operator torque taken anew at t_s."""
     if side.role == "master":
-        state = SideState(state.controller, state.plant, _operator_torque(side, t_s, state.plant), state.env_now)
+        tau_h = _operator_torque(side, t_s, state.plant)
+        state = SideState(state.controller, state.plant, tau_h, state.env_now, state.tables)
     return advance(side, state, actuation)

@@ -44,10 +44,24 @@ ACCELERATION_PREMISES = {
 
 
 @dataclass(frozen=True)
+class Law:
+    """A half's constants over a run, from its parameters, batch and period (read, never written):
+    the gains of its kernel, the blocks' fixed arrays (`fuzzy.Sets.args`) and dt r per scenario."""
+
+    params: AFLCParams
+    dt_s: float
+    gains: Vec
+    sets: tuple[Vec, float, float, np.ndarray, np.ndarray]
+    step: Vec
+
+
+@dataclass(frozen=True)
 class AFLCState:
     theta: Vec  # (B, blocks, 25) output centres
     s: Vec  # sliding variable of the last tick (for the record)
     fuzzy_nm: Vec  # fuzzy output of the last tick as applied (N m)
+    law: Law | None = None  # built on the first step, carried on
+    theta_norm: Vec | None = None  # |theta| per scenario, as the step computed it (None: not kept)
 
 
 SCENARIO = "UniTuple(f8, 4)(f8, f8, f8, f8, f8, f8, f8, b1, b1, f8[:], f8, f8, i8[:], i8[:], f8[:, :], f8[:, :])"
@@ -90,13 +104,24 @@ def eq_4_10(d_hat, c_hat, g_hat, k_d, s, dq_r, ddq_r, f, tau_e):  # type: ignore
     return _model(d_hat, c_hat, g_hat, dq_r, ddq_r) - tau_e - k_d * s + f
 
 
+@njit("f8(f8[:, :])", cache=True)
+def _norm(theta):  # type: ignore[no-untyped-def]
+    """|theta|, the Euclidean norm over one scenario's blocks and rules."""
+    total = 0.0
+    for k in range(theta.shape[0]):
+        for r in range(theta.shape[1]):
+            total += theta[k, r] * theta[k, r]
+    return math.sqrt(total)
+
+
 @njit(
     "void(f8[:], f8[:, :], f8[:, :], b1, f8[:], f8, f8, i8[:], i8[:], f8[:, :, :], f8[:, :, :], f8[:], f8[:, :])",
     cache=True,
 )
 def _slave_law(gains, own, far, xs, centres, inv_sigma, scale, first, second, theta, xi, step, out):  # type: ignore[no-untyped-def]
-    """Eq. 4.10 per scenario: out = (tau_sc, s, F^); then theta <- theta - step s xi in place (4.11;
-    step = dt r, 0 for none).  gains = (Lambda, K_Ds, D^, C^, G^); own = (q, q', q'', tau_e), far (3, B)."""
+    """Eq. 4.10 per scenario: out = (tau_sc, s, F^, |theta|); then theta <- theta - step s xi in place
+    (4.11; step = dt r, 0 for none), |theta| the norm after it.  gains = (Lambda, K_Ds, D^, C^, G^);
+    own = (q, q', q'', tau_e), far (3, B)."""
     lam, k_d, d_hat, c_hat, g_hat = gains[0], gains[1], gains[2], gains[3], gains[4]
     for b in range(own.shape[1]):
         s, dq_r, ddq_r, f = _scenario(
@@ -105,6 +130,7 @@ def _slave_law(gains, own, far, xs, centres, inv_sigma, scale, first, second, th
         )  # fmt: skip
         out[0, b], out[1, b], out[2, b] = eq_4_10(d_hat, c_hat, g_hat, k_d, s, dq_r, ddq_r, f, own[3, b]), s, f
         fuzzy.descend(theta[b], xi[b], step[b] * s)
+        out[3, b] = _norm(theta[b])
 
 
 @njit(
@@ -115,10 +141,10 @@ def _slave_law(gains, own, far, xs, centres, inv_sigma, scale, first, second, th
 def _master_law(  # type: ignore[no-untyped-def]
     gains, precaution, scope_fuzzy, own, far, xs, centres, inv_sigma, scale, first, second, theta, xi, step, out
 ):
-    """Eq. 4.12 per scenario with the precaution of 5.4: out = (tau_mc, damping, s, F^ as applied);
-    then theta <- theta - step s xi in place (4.13-4.14).  gains = (Lambda, K_Dm, D^, C^, G^, M^bar,
-    B^bar, G^bar); with `precaution` no contact zeroes the output (with `scope_fuzzy`, its fuzzy
-    part); own = (q, q', q''); far = (q_d, q_d', q_d'', tau_fb, contact)."""
+    """Eq. 4.12 per scenario with the precaution of 5.4: out = (tau_mc, damping, s, F^ as applied, |theta|);
+    then theta <- theta - step s xi in place (4.13-4.14), |theta| the norm after it.  gains = (Lambda,
+    K_Dm, D^, C^, G^, M^bar, B^bar, G^bar); with `precaution` no contact zeroes the output (with
+    `scope_fuzzy`, its fuzzy part); own = (q, q', q''); far = (q_d, q_d', q_d'', tau_fb, contact)."""
     lam, k_d, d_hat, c_hat, g_hat = gains[0], gains[1], gains[2], gains[3], gains[4]
     m_bar, b_bar, g_bar = gains[5], gains[6], gains[7]
     for b in range(own.shape[1]):
@@ -138,10 +164,13 @@ def _master_law(  # type: ignore[no-untyped-def]
             out[0, b], out[1, b] = 0.0, 0.0
         out[2, b], out[3, b] = s, applied
         fuzzy.descend(theta[b], xi[b], step[b] * s)
+        out[4, b] = _norm(theta[b])
 
 
 def theta_norm(st: AFLCState) -> Vec:
-    """Euclidean norm of all adaptive parameters per scenario, for the record."""
+    """Euclidean norm of all adaptive parameters per scenario, for the record (the step's, when it kept it)."""
+    if st.theta_norm is not None:
+        return st.theta_norm
     norms = np.empty(st.theta.shape[0])
     _norms(np.asarray(st.theta, dtype=float), norms)
     return norms
@@ -149,13 +178,9 @@ def theta_norm(st: AFLCState) -> Vec:
 
 @njit("void(f8[:, :, :], f8[:])", cache=True)
 def _norms(theta, out):  # type: ignore[no-untyped-def]
-    """out[b] = |theta[b]|, the Euclidean norm over blocks and rules."""
+    """out[b] = |theta[b]| for every scenario."""
     for b in range(theta.shape[0]):
-        total = 0.0
-        for k in range(theta.shape[1]):
-            for r in range(theta.shape[2]):
-                total += theta[b, k, r] * theta[b, k, r]
-        out[b] = math.sqrt(total)
+        out[b] = _norm(theta[b])
 
 
 def slave_init(p: AFLCParams, batch: int) -> AFLCState:
@@ -177,21 +202,40 @@ def _build_step(fp: FuzzyParams, batch: int, dt_s: float) -> Vec:
 _cached_step = lru_cache(maxsize=32)(_build_step)
 
 
+def _law(p: AFLCParams, st: AFLCState, dt_s: float, *, master: bool) -> Law:
+    """The state's `Law` when it was built for these parameters and period, else a new one."""
+    law = st.law
+    if law is not None and law.params is p and law.dt_s == dt_s:
+        return law
+    gains = (p.lam, p.k_dm, p.d_hat, p.c_hat, p.g_hat, p.m_hat_bar, p.b_hat_bar, p.g_hat_bar) if master else (
+        p.lam, p.k_ds, p.d_hat, p.c_hat, p.g_hat)  # fmt: skip
+    step = _appendix_c_step(p.fuzzy, st.theta.shape[0], dt_s)
+    return Law(p, dt_s, np.array(gains, dtype=float), fuzzy.sets_of(p.fuzzy).args, step)
+
+
 def _adapted(fp: FuzzyParams, before: Vec, after: Vec, xi: Vec, s: Vec, dt_s: float, flat: tuple) -> Vec:
     """The centres after the step: the kernels' appendix-C update, or the robust update of the old ones."""
     return fuzzy.robust_update(fp, before, xi, s, dt_s, flat) if fuzzy.is_robust(fp) else after
 
 
 def slave_law(
-    gains: Vec, xs: bool, fp: FuzzyParams, theta: Vec, own: tuple[Scalar, ...], rx: MasterState, step: Vec
+    gains: Vec,
+    xs: bool,
+    fp: FuzzyParams,
+    theta: Vec,
+    own: tuple[Scalar, ...],
+    rx: MasterState,
+    step: Vec,
+    sets: tuple[Vec, float, float, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[Vec, Vec, Vec]:
-    """Eq. 4.10 over the batch: rows (tau_sc, s, F^), the centres after appendix C's update by `step`
-    (dt r per scenario, 0 for none; in a copy), and the basis xi.  gains = (Lambda, K_Ds, D^, C^, G^);
-    own = (q, q', q'', tau_e) per scenario; rx the delayed master."""
+    """Eq. 4.10 over the batch: rows (tau_sc, s, F^, |theta| after the update), the centres after
+    appendix C's update by `step` (dt r per scenario, 0 for none; in a copy), and the basis xi.
+    gains = (Lambda, K_Ds, D^, C^, G^); own = (q, q', q'', tau_e) per scenario; rx the delayed master;
+    sets: `fuzzy.sets_of(fp).args`, when the caller keeps them."""
     batch = theta.shape[0]
     signals = rows((*own, rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2), batch)
-    after, xi, out = np.array(theta, dtype=float), np.empty(theta.shape), np.empty((3, batch))
-    _slave_law(gains, signals[:4], signals[4:], xs, *fuzzy.sets_of(fp).args, after, xi, step, out)
+    after, xi, out = np.array(theta, dtype=float), np.empty(theta.shape), np.empty((4, batch))
+    _slave_law(gains, signals[:4], signals[4:], xs, *(sets or fuzzy.sets_of(fp).args), after, xi, step, out)
     return out, after, xi
 
 
@@ -199,13 +243,13 @@ def slave_step(
     p: AFLCParams, st: AFLCState, m: Measurement, rx: MasterState, dt_s: float
 ) -> tuple[AFLCState, Actuation, SlaveState]:
     """Eq. 4.10 with adaptive law 4.11; tau_e is measured and cancelled."""
-    gains = np.array((p.lam, p.k_ds, p.d_hat, p.c_hat, p.g_hat))
+    law = _law(p, st, dt_s, master=False)
     own = (m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm)
-    step = _appendix_c_step(p.fuzzy, st.theta.shape[0], dt_s)
-    out, theta, xi = slave_law(gains, p.premises == "xs", p.fuzzy, st.theta, own, rx, step)
+    out, theta, xi = slave_law(law.gains, p.premises == "xs", p.fuzzy, st.theta, own, rx, law.step, law.sets)
+    norm = None if fuzzy.is_robust(p.fuzzy) else out[3]
     theta = _adapted(p.fuzzy, st.theta, theta, xi, out[1], dt_s, ACCELERATION_PREMISES[p.premises][0])
     tx = SlaveState(m.seq, m.t_s, m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm, m.tau_nm, m.contact)
-    return AFLCState(theta, out[1], out[2]), Actuation(out[0], p.k_ds), tx
+    return AFLCState(theta, out[1], out[2], law, norm), Actuation(out[0], p.k_ds), tx
 
 
 def master_init(p: AFLCParams, batch: int) -> AFLCState:
@@ -218,19 +262,19 @@ def master_step(
 ) -> tuple[AFLCState, Actuation, MasterState]:
     """Eq. 4.12 with laws 4.13-4.14, and the precaution switch of 5.4."""
     batch = st.theta.shape[0]
-    gains = np.array((p.lam, p.k_dm, p.d_hat, p.c_hat, p.g_hat, p.m_hat_bar, p.b_hat_bar, p.g_hat_bar))
+    law = _law(p, st, dt_s, master=True)
     far_signals = (rx.q_rad, rx.dq_rad_s, rx.ddq_rad_s2, rx.tau_fb_nm, rx.contact)
     signals = rows((m.q_rad, m.dq_rad_s, m.ddq_rad_s2, *far_signals), batch)
     own, far = signals[:3], signals[3:]
-    theta, xi, out = np.array(st.theta, dtype=float), np.empty(st.theta.shape), np.empty((4, batch))
-    step = _appendix_c_step(p.fuzzy, batch, dt_s)
+    theta, xi, out = np.array(st.theta, dtype=float), np.empty(st.theta.shape), np.empty((5, batch))
     _master_law(
-        gains, p.precaution, p.precaution_scope == "fuzzy", own, far, p.premises == "xs",
-        *fuzzy.sets_of(p.fuzzy).args, theta, xi, step, out,
+        law.gains, p.precaution, p.precaution_scope == "fuzzy", own, far, p.premises == "xs",
+        *law.sets, theta, xi, law.step, out,
     )  # fmt: skip
+    norm = None if fuzzy.is_robust(p.fuzzy) else out[4]
     theta = _adapted(p.fuzzy, st.theta, theta, xi, out[2], dt_s, ACCELERATION_PREMISES[p.premises][1])
     tx = MasterState(m.seq, m.t_s, m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm, rx.tau_fb_nm)
-    return AFLCState(theta, out[2], out[3]), Actuation(out[0], out[1]), tx
+    return AFLCState(theta, out[2], out[3], law, norm), Actuation(out[0], out[1]), tx
 
 
 def internals(st: AFLCState) -> dict[str, Vec]:
