@@ -7,13 +7,13 @@ time per tick of each part the node loop (`runtime.loop.run_loop`) runs:
 
 - ``controller``: `common.tick.control` (measurement and controller half);
 - ``safety``: `runtime.loop.SafetyWatch.apply` (mode, safe state, limits);
-- ``codec``: the outgoing message to its msgpack bytes;
-- ``publish``: handing the payload to the node's sender thread (`runtime.sender`);
-- ``record``: queueing the sent message and the state record (`RecorderThread`);
+- ``publish``: handing the outgoing message to the node's sender thread (`runtime.sender`);
+- ``record``: building and queueing the state record (`RecorderThread`);
 - ``plant``: `common.tick.advance`;
 - ``tick``: all of the above in the loop's order (what ``tick_work_us`` of a node summary counts);
 
-and, off the loop's path but on its GIL: ``zenoh_put`` (`Publisher.put` on a
+and, off the loop's path but on its GIL: ``codec`` (the sender thread's encoding of the
+message with its stamp to msgpack bytes), ``zenoh_put`` (`Publisher.put` on a
 peer session with a subscriber in a second session, what the sender thread
 does), ``validation`` (the inbox's decode,
 checks and queueing of one delivered message, in Zenoh's callback thread)
@@ -46,7 +46,7 @@ from msgpack import Packer  # noqa: E402
 from channel.loop import DEFAULT_SPIN_S, LoopTimer  # noqa: E402
 from channel.zenoh_config import build_config, declare_publisher  # noqa: E402
 from common import tick, topics  # noqa: E402
-from common.codec import encode, to_dict  # noqa: E402
+from common.codec import encode  # noqa: E402
 from common.safety import SafetyParams  # noqa: E402
 from common.validation import Limits  # noqa: E402
 from runtime.config import build_setup  # noqa: E402
@@ -54,11 +54,11 @@ from runtime.inbox import Inbox  # noqa: E402
 from runtime.loop import SafetyWatch  # noqa: E402
 from runtime.mcap_schemas import schema_name_of  # noqa: E402
 from runtime.mcap_writer import Recorder  # noqa: E402
-from runtime.recorder import RecorderThread  # noqa: E402
-from runtime.sender import SenderThread  # noqa: E402
+from runtime.recorder import RecorderThread, SentCopy  # noqa: E402
+from runtime.sender import SenderThread, stamped  # noqa: E402
 from teleop.up import free_port  # noqa: E402
 
-PARTS = ("controller", "safety", "codec", "publish", "record", "plant", "tick", "validation", "zenoh_put", "writer")
+PARTS = ("controller", "safety", "publish", "record", "plant", "tick", "codec", "validation", "zenoh_put", "writer")
 
 
 class _Payload:
@@ -92,12 +92,12 @@ def one_round(
     recorder = RecorderThread(out / f"{role}.mcap")
     recorder.idle.clear()  # as in the loop: the recorder writes while the loop sleeps
     guard = SafetyWatch(role, SafetyParams(), recorder, time.time_ns())
-    sender = SenderThread(null_pub, recorder.idle)  # the loop's cost of publishing: a queue put
+    sent_topic = topics.M2S_SENT if role == "master" else topics.S2M_SENT
+    sender = SenderThread(null_pub, recorder.idle, SentCopy(recorder, sent_topic))  # the loop's part: a queue put
     inbox = Inbox(tick.prior(side, 1), topics.S2M_DELIVERED if role == "master" else topics.M2S_DELIVERED, recorder,
                   Limits(max_age_s=10.0))  # fmt: skip
     pack = Packer().pack
     state, peer_state = tick.initial(side, 1), tick.initial(peer, 1)
-    sent_topic = topics.M2S_SENT if role == "master" else topics.S2M_SENT
     state_topic = topics.MASTER_STATE if role == "master" else topics.SLAVE_STATE
     total = dict.fromkeys(PARTS, 0)
     clock = time.perf_counter_ns
@@ -130,13 +130,8 @@ def one_round(
             stamp = time.time_ns()
             applied = guard.apply(k, stamp, inbox.last_fresh_ns, False, out_)
             t4 = clock()
-            wire = to_dict(out_.outgoing)
-            wire["t_send_s"] = stamp / 1e9
-            payload = pack(wire)
-            t5 = clock()
-            sender.put(payload)
+            sender.send(out_.outgoing, stamp)
             t6 = clock()
-            recorder.message(sent_topic, payload, stamp, stamp, schema_name_of(out_.outgoing))
             record: dict[str, Any] = {"t_s": k * 1e-3, **out_.signals, **out_.internals, "mode": guard.state.code,
                                       "safe": 0, "tau_applied": applied.torque_nm, "tick": k, "rx_seq": rx.seq,
                                       "missed": 0}  # fmt: skip
@@ -144,14 +139,16 @@ def one_round(
             t7 = clock()
             state = tick.advance(side, out_.state, applied)
             t8 = clock()
+            payload = pack(stamped(out_.outgoing, stamp))
+            t8c = clock()
             pub.put(payload)
             t9p = clock()
             writer.write(sent_topic, payload, stamp, stamp, schema_name_of(out_.outgoing))
             writer.write_state(state_topic, record, stamp)
             t9 = clock()
             for name, took in (("validation", t1 - t0), ("controller", t3 - t2), ("safety", t4 - t3),
-                               ("codec", t5 - t4), ("publish", t6 - t5), ("record", t7 - t6),
-                               ("plant", t8 - t7), ("tick", t8 - t2), ("zenoh_put", t9p - t8),
+                               ("publish", t6 - t4), ("record", t7 - t6), ("plant", t8 - t7),
+                               ("tick", t8 - t2), ("codec", t8c - t8), ("zenoh_put", t9p - t8c),
                                ("writer", t9 - t9p)):  # fmt: skip
                 total[name] += took
     recorder.idle.set()

@@ -21,16 +21,12 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from msgpack import Packer
-
 from channel.loop import IntRing, LoopTimer, percentile
 from common import safety, tick
-from common.codec import to_dict
 from common.controllers.base import Actuation
 from common.safety import SafetyParams, SafetyState
 from runtime.control import Control
 from runtime.inbox import Inbox
-from runtime.mcap_schemas import schema_name_of
 from runtime.recorder import RecorderThread
 from runtime.sender import SenderThread
 
@@ -60,8 +56,8 @@ class SafetyTransition:
 @dataclass(frozen=True)
 class TickParts:
     """Median µs of each part of a tick, over every `PART_EVERY`-th tick, in the loop's order: the measurement
-    and controller half (`tick.control`), the safety layer, the outgoing message and the state record (stamp,
-    encode, fields), the plant step (`tick.advance`), the three queue puts (sender, sent message, state); and
+    and controller half (`tick.control`), the safety layer, the state record's fields (`message`), the plant
+    step (`tick.advance`), the two queue puts (the message to the sender, which encodes it; the state); and
     the whole of those same ticks."""
 
     control_us: float
@@ -190,10 +186,9 @@ def say_progress(line: str) -> bool:
 
 @dataclass(frozen=True)
 class Streams:
-    """Where a node's loop sends and records: its publisher and its topics."""
+    """Where a node's loop sends and records: its sender (which records what it sends) and its state topic."""
 
     sender: SenderThread
-    sent_topic: str
     state_topic: str
 
 
@@ -231,10 +226,8 @@ def run_loop(
     parts = PartTimes(WORK_HISTORY // PART_EVERY)
     thread_ns = time.thread_time_ns
     now_ns = time.perf_counter_ns
-    pack = Packer().pack
-    put, message, record_state = streams.sender.put, recorder.message, recorder.state
-    sent_topic, state_topic = streams.sent_topic, streams.state_topic
-    schema: str | None = None
+    send, record_state = streams.sender.send, recorder.state
+    state_topic = streams.state_topic
     sent = 0
     previous = -1
     last_progress = time.monotonic()
@@ -263,11 +256,6 @@ def run_loop(
         stamp = clock_ns()
         applied = guard.apply(k, stamp, inbox.last_fresh_ns, control.estop.is_set(), out)
         c2 = now_ns()
-        wire = to_dict(out.outgoing)
-        wire["t_send_s"] = stamp / 1e9  # the wall-clock send stamp the relay holds by (the half put k * dt)
-        payload = pack(wire)
-        if schema is None:
-            schema = schema_name_of(out.outgoing)
         sent += 1
         record: dict[str, Any] = {"t_s": k * dt, **out.signals, **out.internals}
         record["mode"] = guard.state.code
@@ -281,8 +269,8 @@ def run_loop(
         c4 = now_ns()
         # Queued last: a queue put wakes the sender's and the recorder's thread, which then want the GIL;
         # the loop goes back to sleep right after, so they take it then, not in the middle of the tick.
-        put(payload)
-        message(sent_topic, payload, stamp, stamp, schema)
+        # The sender encodes the message with `stamp` (the wall-clock send stamp the relay holds it by).
+        send(out.outgoing, stamp)
         record_state(state_topic, record, stamp)
         cpu_ns.append(thread_ns() - u0)
         c5 = now_ns()

@@ -13,13 +13,15 @@ import os
 import queue
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from msgpack import packb, unpackb
 
 from channel.realtime import name_this_thread
-from runtime.mcap_schemas import plain_state, schema_name
+from common.messages import Message
+from runtime.mcap_schemas import plain_state, schema_name, schema_name_of
 from runtime.mcap_writer import Recorder
 
 IDLE_WAIT_S = 0.01  # the recorder writes anyway when the loop has not slept for this long
@@ -100,3 +102,15 @@ class RecorderThread:
         self.idle.set()
         self.queue.put(None)
         self._thread.join()
+
+
+@dataclass(frozen=True)
+class SentCopy:
+    """The recorder's copy of each message a sender puts on `topic` (a `runtime.sender.Sent`): the exact
+    bytes, logged and published at the send stamp."""
+
+    recorder: RecorderThread
+    topic: str
+
+    def __call__(self, msg: Message, payload: bytes, stamp_ns: int) -> None:
+        self.recorder.message(self.topic, payload, stamp_ns, stamp_ns, schema_name_of(msg))

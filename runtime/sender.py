@@ -1,49 +1,75 @@
-"""A node's publisher on its own thread: the loop queues the payload, the thread puts it on Zenoh.
+"""A node's publisher on its own thread: the loop queues the outgoing message with its send stamp; the
+thread encodes it, puts it on Zenoh and hands the exact bytes on to be recorded.
 
-A Zenoh put costs a node's loop more than its controller does; queued, it
-leaves as soon as the loop goes back to sleep (`idle`), before the recorder
-writes.  The relay holds each message from the stamp the loop wrote into it,
-so the hand-over does not lengthen the delay a message is delivered at.
+A Zenoh put, and the encoding before it, cost a node's loop more than its
+controller's law does; queued, they run as soon as the loop goes back to
+sleep (`idle`), before the recorder writes.  The relay holds each message
+from the stamp the loop took, written into it here, so the hand-over does not
+lengthen the delay a message is delivered at.
 """
 
 from __future__ import annotations
 
 import queue
 import threading
+from collections.abc import Callable
 
 import zenoh
+from msgpack import Packer
 
 from channel.realtime import name_this_thread
+from common.codec import to_dict
+from common.errors import MessageError
+from common.messages import Message
 
 IDLE_WAIT_S = 0.002  # the sender puts anyway when the loop has not slept for this long
 
+Sent = Callable[[Message, bytes, int], None]
+"""What follows each put: the message, its bytes as sent, the send stamp (ns); e.g. the recorder's copy."""
+
+
+def stamped(msg: Message, stamp_ns: int) -> dict[str, object]:
+    """The wire map of `msg` with the wall-clock send stamp the relay holds it by (`t_send_s`)."""
+    wire = to_dict(msg)
+    wire["t_send_s"] = stamp_ns / 1e9
+    return wire
+
 
 class SenderThread:
-    """Puts the queued payloads on one publisher, in order, preferably while the loop sleeps."""
+    """Encodes and puts the queued messages on one publisher, in order, preferably while the loop sleeps."""
 
-    def __init__(self, pub: zenoh.Publisher, idle: threading.Event) -> None:
-        self.queue: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+    def __init__(self, pub: zenoh.Publisher, idle: threading.Event, sent: Sent | None = None) -> None:
+        self.queue: queue.SimpleQueue[tuple[Message, int] | None] = queue.SimpleQueue()
         self.errors = 0
         self._pub = pub
         self._idle = idle
+        self._sent = sent
         self._thread = threading.Thread(target=self._run, name="sender", daemon=True)
         self._thread.start()
 
-    def put(self, payload: bytes) -> None:
-        self.queue.put(payload)
+    def send(self, msg: Message, stamp_ns: int) -> None:
+        self.queue.put((msg, stamp_ns))
 
     def _run(self) -> None:
         name_this_thread(self._thread.name)
-        put, get, idle = self._pub.put, self.queue.get, self._idle
+        put, get, idle, sent, pack = self._pub.put, self.queue.get, self._idle, self._sent, Packer().pack
         while True:
-            payload = get()
-            if payload is None:
+            item = get()
+            if item is None:
                 return
             idle.wait(IDLE_WAIT_S)
+            msg, stamp_ns = item
+            try:
+                payload = pack(stamped(msg, stamp_ns))
+            except MessageError:  # a message the codec refuses costs a counter, not the loop
+                self.errors += 1
+                continue
             try:
                 put(payload)
             except zenoh.ZError:  # a put the session refuses costs a counter, not the loop
                 self.errors += 1
+            if sent is not None:
+                sent(msg, payload, stamp_ns)
 
     def close(self) -> None:
         """Put what is queued, then stop."""
