@@ -7,8 +7,9 @@ time per tick of each part the node loop (`runtime.loop.run_loop`) runs:
 
 - ``controller``: `common.tick.control` (measurement and controller half);
 - ``safety``: `runtime.loop.SafetyWatch.apply` (mode, safe state, limits);
-- ``publish``: handing the outgoing message to the node's sender thread (`runtime.sender`);
-- ``record``: building and queueing the state record (`RecorderThread`);
+- ``record``: building the state record;
+- ``publish``: handing the outgoing message and the record to the node's sender thread (`runtime.sender`,
+  which encodes, puts and records them);
 - ``plant``: `common.tick.advance`;
 - ``tick``: all of the above in the loop's order (what ``tick_work_us`` of a node summary counts);
 
@@ -93,12 +94,12 @@ def one_round(
     recorder.idle.clear()  # as in the loop: the recorder writes while the loop sleeps
     guard = SafetyWatch(role, SafetyParams(), recorder, time.time_ns())
     sent_topic = topics.M2S_SENT if role == "master" else topics.S2M_SENT
-    sender = SenderThread(null_pub, recorder.idle, SentCopy(recorder, sent_topic))  # the loop's part: a queue put
+    state_topic = topics.MASTER_STATE if role == "master" else topics.SLAVE_STATE
+    sender = SenderThread(null_pub, recorder.idle, SentCopy(recorder, sent_topic, state_topic))
     inbox = Inbox(tick.prior(side, 1), topics.S2M_DELIVERED if role == "master" else topics.M2S_DELIVERED, recorder,
                   Limits(max_age_s=10.0))  # fmt: skip
     pack = Packer().pack
     state, peer_state = tick.initial(side, 1), tick.initial(peer, 1)
-    state_topic = topics.MASTER_STATE if role == "master" else topics.SLAVE_STATE
     total = dict.fromkeys(PARTS, 0)
     clock = time.perf_counter_ns
     writer = Recorder(out / f"{role}-writer.mcap", compression="lz4")
@@ -130,12 +131,11 @@ def one_round(
             stamp = time.time_ns()
             applied = guard.apply(k, stamp, inbox.last_fresh_ns, False, out_)
             t4 = clock()
-            sender.send(out_.outgoing, stamp)
-            t6 = clock()
             record: dict[str, Any] = {"t_s": k * 1e-3, **out_.signals, **out_.internals, "mode": guard.state.code,
                                       "safe": 0, "tau_applied": applied.torque_nm, "tick": k, "rx_seq": rx.seq,
                                       "missed": 0}  # fmt: skip
-            recorder.state(state_topic, record, stamp)
+            t6 = clock()
+            sender.send(out_.outgoing, stamp, record)
             t7 = clock()
             state = tick.advance(side, out_.state, applied)
             t8 = clock()
@@ -147,7 +147,7 @@ def one_round(
             writer.write_state(state_topic, record, stamp)
             t9 = clock()
             for name, took in (("validation", t1 - t0), ("controller", t3 - t2), ("safety", t4 - t3),
-                               ("publish", t6 - t4), ("record", t7 - t6), ("plant", t8 - t7),
+                               ("record", t6 - t4), ("publish", t7 - t6), ("plant", t8 - t7),
                                ("tick", t8 - t2), ("codec", t8c - t8), ("zenoh_put", t9p - t8c),
                                ("writer", t9 - t9p)):  # fmt: skip
                 total[name] += took

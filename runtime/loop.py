@@ -57,7 +57,7 @@ class SafetyTransition:
 class TickParts:
     """Median µs of each part of a tick, over every `PART_EVERY`-th tick, in the loop's order: the measurement
     and controller half (`tick.control`), the safety layer, the state record's fields (`message`), the plant
-    step (`tick.advance`), the two queue puts (the message to the sender, which encodes it; the state); and
+    step (`tick.advance`), the queue put (message and record to the sender, which encodes and records); and
     the whole of those same ticks."""
 
     control_us: float
@@ -184,21 +184,13 @@ def say_progress(line: str) -> bool:
     return True
 
 
-@dataclass(frozen=True)
-class Streams:
-    """Where a node's loop sends and records: its sender (which records what it sends) and its state topic."""
-
-    sender: SenderThread
-    state_topic: str
-
-
 def run_loop(
     side: tick.Side,
     duration_s: float,
     start_ns: int,
     stop: threading.Event,
     inbox: Inbox,
-    streams: Streams,
+    sender: SenderThread,
     control: Control,
     recorder: RecorderThread,
     *,
@@ -226,8 +218,7 @@ def run_loop(
     parts = PartTimes(WORK_HISTORY // PART_EVERY)
     thread_ns = time.thread_time_ns
     now_ns = time.perf_counter_ns
-    send, record_state = streams.sender.send, recorder.state
-    state_topic = streams.state_topic
+    send = sender.send
     sent = 0
     previous = -1
     last_progress = time.monotonic()
@@ -267,11 +258,10 @@ def run_loop(
         c3 = now_ns()
         state = tick.advance(side, out.state, applied)
         c4 = now_ns()
-        # Queued last: a queue put wakes the sender's and the recorder's thread, which then want the GIL;
-        # the loop goes back to sleep right after, so they take it then, not in the middle of the tick.
-        # The sender encodes the message with `stamp` (the wall-clock send stamp the relay holds it by).
-        send(out.outgoing, stamp)
-        record_state(state_topic, record, stamp)
+        # Queued last: the put wakes the sender's thread, which then wants the GIL; the loop goes back to
+        # sleep right after, so it takes it then, not in the middle of the tick.  The sender encodes the
+        # message with `stamp` (the wall-clock send stamp the relay holds it by) and records it and `record`.
+        send(out.outgoing, stamp, record)
         cpu_ns.append(thread_ns() - u0)
         c5 = now_ns()
         step_ns.append(c5 - c0)

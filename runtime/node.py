@@ -40,7 +40,7 @@ from runtime.clock import synchronise
 from runtime.config import setup_to_dict
 from runtime.control import Control, handshake
 from runtime.inbox import Inbox, InboxCounts
-from runtime.loop import LoopFigures, Streams, run_loop
+from runtime.loop import LoopFigures, run_loop
 from runtime.node_options import check_loop_deadline_us, node_parser, setup_from_args
 from runtime.recorder import RecorderThread, SentCopy
 from runtime.sender import SenderThread
@@ -259,7 +259,7 @@ def run_node(role: NodeRole, argv: Sequence[str] | None = None) -> int:
             print(f"{name}: no {role.peer} seen within {args.wait:g} s", file=sys.stderr)
             return 3
         recorder.metadata("start", {"start_ns": str(start_ns)})
-        sender = SenderThread(pub, recorder.idle, SentCopy(recorder, role.sent_topic))
+        sender = SenderThread(pub, recorder.idle, SentCopy(recorder, role.sent_topic, role.state_topic))
         gc_watch = GcWatch()
         with deadline_reserved(args.loop_deadline_us * 1e-6, side.period_s, name) as loop_sched:
             figures = run_loop(
@@ -268,7 +268,7 @@ def run_node(role: NodeRole, argv: Sequence[str] | None = None) -> int:
                 start_ns,
                 stop,
                 inbox,
-                Streams(sender, role.state_topic),
+                sender,
                 control,
                 recorder,
                 spin_s=args.spin,

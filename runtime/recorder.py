@@ -106,11 +106,14 @@ class RecorderThread:
 
 @dataclass(frozen=True)
 class SentCopy:
-    """The recorder's copy of each message a sender puts on `topic` (a `runtime.sender.Sent`): the exact
-    bytes, logged and published at the send stamp."""
+    """The recorder's copy of each tick a sender hands on (a `runtime.sender.Sent`): the message's exact
+    bytes on `sent_topic`, logged and published at the send stamp, then the tick's state record."""
 
     recorder: RecorderThread
-    topic: str
+    sent_topic: str
+    state_topic: str
 
-    def __call__(self, msg: Message, payload: bytes, stamp_ns: int) -> None:
-        self.recorder.message(self.topic, payload, stamp_ns, stamp_ns, schema_name_of(msg))
+    def __call__(self, msg: Message, payload: bytes | None, stamp_ns: int, record: dict[str, Any]) -> None:
+        if payload is not None:
+            self.recorder.message(self.sent_topic, payload, stamp_ns, stamp_ns, schema_name_of(msg))
+        self.recorder.state(self.state_topic, record, stamp_ns)

@@ -1,11 +1,13 @@
-"""A node's publisher on its own thread: the loop queues the outgoing message with its send stamp; the
-thread encodes it, puts it on Zenoh and hands the exact bytes on to be recorded.
+"""A node's publisher on its own thread: the loop queues each tick's outgoing message with its send stamp
+and the tick's state record; the thread encodes the message, puts it on Zenoh and hands the exact bytes
+and the record on to be recorded.
 
 A Zenoh put, and the encoding before it, cost a node's loop more than its
 controller's law does; queued, they run as soon as the loop goes back to
 sleep (`idle`), before the recorder writes.  The relay holds each message
 from the stamp the loop took, written into it here, so the hand-over does not
-lengthen the delay a message is delivered at.
+lengthen the delay a message is delivered at.  One queue put per tick: the loop
+wakes one thread, not two.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import queue
 import threading
 from collections.abc import Callable
+from typing import Any
 
 import zenoh
 from msgpack import Packer
@@ -24,8 +27,9 @@ from common.messages import Message
 
 IDLE_WAIT_S = 0.002  # the sender puts anyway when the loop has not slept for this long
 
-Sent = Callable[[Message, bytes, int], None]
-"""What follows each put: the message, its bytes as sent, the send stamp (ns); e.g. the recorder's copy."""
+Sent = Callable[[Message, bytes | None, int, dict[str, Any]], None]
+"""What follows each put: the message, its bytes as sent (None: the codec refused it), the send stamp (ns)
+and the tick's state record; e.g. the recorder's copy."""
 
 
 def stamped(msg: Message, stamp_ns: int) -> dict[str, object]:
@@ -39,7 +43,7 @@ class SenderThread:
     """Encodes and puts the queued messages on one publisher, in order, preferably while the loop sleeps."""
 
     def __init__(self, pub: zenoh.Publisher, idle: threading.Event, sent: Sent | None = None) -> None:
-        self.queue: queue.SimpleQueue[tuple[Message, int] | None] = queue.SimpleQueue()
+        self.queue: queue.SimpleQueue[tuple[Message, int, dict[str, Any]] | None] = queue.SimpleQueue()
         self.errors = 0
         self._pub = pub
         self._idle = idle
@@ -47,8 +51,9 @@ class SenderThread:
         self._thread = threading.Thread(target=self._run, name="sender", daemon=True)
         self._thread.start()
 
-    def send(self, msg: Message, stamp_ns: int) -> None:
-        self.queue.put((msg, stamp_ns))
+    def send(self, msg: Message, stamp_ns: int, record: dict[str, Any]) -> None:
+        """Queue one tick's message, its send stamp and the tick's state record (never blocks)."""
+        self.queue.put((msg, stamp_ns, record))
 
     def _run(self) -> None:
         name_this_thread(self._thread.name)
@@ -58,18 +63,15 @@ class SenderThread:
             if item is None:
                 return
             idle.wait(IDLE_WAIT_S)
-            msg, stamp_ns = item
+            msg, stamp_ns, record = item
+            payload: bytes | None = None
             try:
                 payload = pack(stamped(msg, stamp_ns))
-            except MessageError:  # a message the codec refuses costs a counter, not the loop
-                self.errors += 1
-                continue
-            try:
                 put(payload)
-            except zenoh.ZError:  # a put the session refuses costs a counter, not the loop
+            except (MessageError, zenoh.ZError):  # a message the codec or the session refuses: a counter
                 self.errors += 1
             if sent is not None:
-                sent(msg, payload, stamp_ns)
+                sent(msg, payload, stamp_ns, record)
 
     def close(self) -> None:
         """Put what is queued, then stop."""

@@ -1,9 +1,11 @@
-"""Pieces of the live nodes that need no network: the inbox's newest-message rule and the recorder thread."""
+"""Pieces of the live nodes that need no network: the inbox's newest-message rule, the sender and the recorder
+threads."""
 
 from __future__ import annotations
 
+import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +17,8 @@ from common import messages, topics
 from common.codec import encode
 from runtime.inbox import Inbox, as_batch
 from runtime.loop import PartTimes, TickParts
-from runtime.recorder import RecorderThread
+from runtime.recorder import RecorderThread, SentCopy
+from runtime.sender import SenderThread
 from teleop import mcap_log
 
 
@@ -100,6 +103,48 @@ def test_recorder_thread_writes_messages_states_and_metadata_in_order(tmp_path: 
     assert info["metadata"]["summary"] == {"json": "{}"}
     states: list[Any] = [v for _, v in mcap_log.decoded(tmp_path / "r.mcap", topics.MASTER_STATE)]
     assert [s["tick"] for s in states] == list(range(100)) and states[5]["q_m"] == 0.5
+
+
+@dataclass
+class _Publisher:
+    """A stand-in for a zenoh.Publisher: keeps what is put."""
+
+    payloads: list[bytes] = field(default_factory=list)
+
+    def put(self, payload: bytes) -> None:
+        self.payloads.append(payload)
+
+
+def _send(tmp_path: Path, msgs: list[messages.MasterState]) -> tuple[SenderThread, _Publisher, Path]:
+    """Each message through a sender recording into a fresh file, as a master's loop hands them on."""
+    rec, pub, idle = RecorderThread(tmp_path / "m.mcap"), _Publisher(), threading.Event()
+    idle.set()  # the loop sleeps: the sender puts at once
+    sender = SenderThread(pub, idle, SentCopy(rec, topics.M2S_SENT, topics.MASTER_STATE))  # type: ignore[arg-type]
+    for k, msg in enumerate(msgs):
+        sender.send(msg, 2_000_000_000 + k * 1_000_000, {"tick": k, "q_m": np.array([0.1 * k])})
+    sender.close()
+    rec.close()
+    return sender, pub, tmp_path / "m.mcap"
+
+
+def test_sender_puts_each_message_with_the_loops_stamp_and_records_those_bytes_and_the_tick(tmp_path: Path) -> None:
+    # The relay holds a message by the stamp the loop took; the log must hold the exact bytes that left.
+    msgs = [messages.MasterState(k, k * 1e-3, np.array([0.1 * k]), 0.0, 0.0, 0.0, 0.0) for k in range(20)]
+    sender, pub, path = _send(tmp_path, msgs)
+    assert sender.errors == 0 and len(pub.payloads) == 20
+    wires = [msgpack.unpackb(b) for b in pub.payloads]
+    assert [w["seq"] for w in wires] == list(range(20)) and wires[3]["q_rad"] == pytest.approx(0.3)
+    assert [w["t_send_s"] for w in wires] == [2.0 + k * 1e-3 for k in range(20)]
+    assert [r.payload for r in mcap_log.read_messages(path, topics.M2S_SENT)] == pub.payloads
+    assert [v["tick"] for _, v in mcap_log.decoded(path, topics.MASTER_STATE)] == list(range(20))
+
+
+def test_a_message_the_codec_refuses_is_counted_not_sent_and_its_tick_still_recorded(tmp_path: Path) -> None:
+    # A batch of two cannot go on the wire as one message; the tick's state is still the node's record.
+    bad = messages.MasterState(0, 0.0, np.zeros(2), 0.0, 0.0, 0.0, 0.0)
+    sender, pub, path = _send(tmp_path, [bad])
+    assert sender.errors == 1 and pub.payloads == []
+    assert [v["tick"] for _, v in mcap_log.decoded(path, topics.MASTER_STATE)] == [0]
 
 
 def test_report_aligns_the_two_state_streams_by_tick_and_holds_a_skipped_tick(tmp_path: Path) -> None:
