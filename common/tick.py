@@ -77,6 +77,7 @@ class Tables:
 
     arm: Vec
     wall: Vec
+    no_contact: Vec  # the master's contact sensor: none, (B,) bool
 
 
 @dataclass(frozen=True)
@@ -132,7 +133,7 @@ def slave_side(setup: Setup) -> Side:
 def initial(side: Side, batch: int) -> SideState:
     """The side at rest, its controller half fresh."""
     init = side.scheme.master_init if side.role == "master" else side.scheme.slave_init
-    tables = Tables(plant.arm_table(side.plant, batch), environment.table(side.env, batch))
+    tables = Tables(plant.arm_table(side.plant, batch), environment.table(side.env, batch), np.zeros(batch, bool))
     return SideState(init(side.controller, batch), plant.initial_state(batch), tables=tables)
 
 
@@ -151,7 +152,8 @@ def control(side: Side, state: SideState, k: int, t_s: float, received: Message)
     arm = state.plant
     if side.role == "master":
         tau_h = _operator_torque(side, t_s, arm)
-        meas = Measurement(k, t_s, arm.q_rad, arm.dq_rad_s, arm.ddq_rad_s2, tau_h, _no_contact(arm), arm.tau_act_nm)
+        none = _no_contact(arm) if state.tables is None else state.tables.no_contact
+        meas = Measurement(k, t_s, arm.q_rad, arm.dq_rad_s, arm.ddq_rad_s2, tau_h, none, arm.tau_act_nm)
         half, act, tx = side.scheme.master_step(side.controller, state.controller, meas, received, side.period_s)
         signals = {"q_m": arm.q_rad, "dq_m": arm.dq_rad_s, "tau_h": tau_h, "tau_mc": act.torque_nm}
         out = SideState(half, arm, tau_h, tables=state.tables)

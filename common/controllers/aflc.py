@@ -46,13 +46,17 @@ ACCELERATION_PREMISES = {
 @dataclass(frozen=True)
 class Law:
     """A half's constants over a run, from its parameters, batch and period (read, never written):
-    the gains of its kernel, the blocks' fixed arrays (`fuzzy.Sets.args`) and dt r per scenario."""
+    the gains of its kernel, the blocks' fixed arrays (`fuzzy.Sets.args`), dt r per scenario, the
+    premise reading, whether the robust update adapts, and the half's acceleration premises."""
 
     params: AFLCParams
     dt_s: float
     gains: Vec
     sets: tuple[Vec, float, float, np.ndarray, np.ndarray]
     step: Vec
+    xs: bool
+    robust: bool
+    flat: tuple[tuple[int, int], ...]
 
 
 @dataclass(frozen=True)
@@ -210,12 +214,9 @@ def _law(p: AFLCParams, st: AFLCState, dt_s: float, *, master: bool) -> Law:
     gains = (p.lam, p.k_dm, p.d_hat, p.c_hat, p.g_hat, p.m_hat_bar, p.b_hat_bar, p.g_hat_bar) if master else (
         p.lam, p.k_ds, p.d_hat, p.c_hat, p.g_hat)  # fmt: skip
     step = _appendix_c_step(p.fuzzy, st.theta.shape[0], dt_s)
-    return Law(p, dt_s, np.array(gains, dtype=float), fuzzy.sets_of(p.fuzzy).args, step)
-
-
-def _adapted(fp: FuzzyParams, before: Vec, after: Vec, xi: Vec, s: Vec, dt_s: float, flat: tuple) -> Vec:
-    """The centres after the step: the kernels' appendix-C update, or the robust update of the old ones."""
-    return fuzzy.robust_update(fp, before, xi, s, dt_s, flat) if fuzzy.is_robust(fp) else after
+    flat = ACCELERATION_PREMISES[p.premises][1 if master else 0]
+    sets = fuzzy.sets_of(p.fuzzy).args
+    return Law(p, dt_s, np.array(gains, dtype=float), sets, step, p.premises == "xs", fuzzy.is_robust(p.fuzzy), flat)
 
 
 def slave_law(
@@ -245,11 +246,13 @@ def slave_step(
     """Eq. 4.10 with adaptive law 4.11; tau_e is measured and cancelled."""
     law = _law(p, st, dt_s, master=False)
     own = (m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm)
-    out, theta, xi = slave_law(law.gains, p.premises == "xs", p.fuzzy, st.theta, own, rx, law.step, law.sets)
-    norm = None if fuzzy.is_robust(p.fuzzy) else out[3]
-    theta = _adapted(p.fuzzy, st.theta, theta, xi, out[1], dt_s, ACCELERATION_PREMISES[p.premises][0])
+    out, theta, xi = slave_law(law.gains, law.xs, p.fuzzy, st.theta, own, rx, law.step, law.sets)
+    tau, s, f, kept = out
+    norm = None if law.robust else kept
+    if law.robust:  # the robust update of the old centres in place of the kernel's appendix-C one
+        theta = fuzzy.robust_update(p.fuzzy, st.theta, xi, s, dt_s, law.flat)
     tx = SlaveState(m.seq, m.t_s, m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm, m.tau_nm, m.contact)
-    return AFLCState(theta, out[1], out[2], law, norm), Actuation(out[0], p.k_ds), tx
+    return AFLCState(theta, s, f, law, norm), Actuation(tau, p.k_ds), tx
 
 
 def master_init(p: AFLCParams, batch: int) -> AFLCState:
@@ -268,13 +271,15 @@ def master_step(
     own, far = signals[:3], signals[3:]
     theta, xi, out = np.array(st.theta, dtype=float), np.empty(st.theta.shape), np.empty((5, batch))
     _master_law(
-        law.gains, p.precaution, p.precaution_scope == "fuzzy", own, far, p.premises == "xs",
+        law.gains, p.precaution, p.precaution_scope == "fuzzy", own, far, law.xs,
         *law.sets, theta, xi, law.step, out,
     )  # fmt: skip
-    norm = None if fuzzy.is_robust(p.fuzzy) else out[4]
-    theta = _adapted(p.fuzzy, st.theta, theta, xi, out[2], dt_s, ACCELERATION_PREMISES[p.premises][1])
+    tau, damping, s, f, kept = out
+    norm = None if law.robust else kept
+    if law.robust:  # the robust update of the old centres in place of the kernel's appendix-C one
+        theta = fuzzy.robust_update(p.fuzzy, st.theta, xi, s, dt_s, law.flat)
     tx = MasterState(m.seq, m.t_s, m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm, rx.tau_fb_nm)
-    return AFLCState(theta, out[2], out[3], law, norm), Actuation(out[0], out[1]), tx
+    return AFLCState(theta, s, f, law, norm), Actuation(tau, damping), tx
 
 
 def internals(st: AFLCState) -> dict[str, Vec]:
