@@ -1,9 +1,11 @@
-"""A node's MCAP recorder on its own thread: the loop queues records, the thread writes them.
+"""A node's MCAP recorder on its own thread: the node's threads queue records, the thread writes them.
 
 The loop never waits on the disk: `RecorderThread` puts each record on a
 `queue.SimpleQueue` and a thread of lower priority writes it (the exact
 bytes of a message; log time = local send or receive time, publish time =
-the sender's stamp), preferably while the loop sleeps (`idle`).
+the sender's stamp), preferably while the loop sleeps (`idle`).  A tick's
+sent message and state record come through the sender thread (`SentCopy`),
+a delivered message through the inbox, safety events from the loop.
 """
 
 from __future__ import annotations
