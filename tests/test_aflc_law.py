@@ -130,3 +130,29 @@ def test_a_decoded_message_of_floats_drives_each_half_as_the_simulators_arrays_d
         np.testing.assert_array_equal(a_act.torque_nm, b_act.torque_nm)
         np.testing.assert_array_equal(a_st.theta, b_st.theta)
         assert not np.array_equal(a_st.theta, st.theta)  # the law moved the centres
+
+
+def test_a_state_stepped_with_other_parameters_follows_them_not_the_ones_its_law_was_built_for() -> None:
+    # The half carries its gains from step to step; a change of parameters (a sweep's next point) must reach it.
+    p1, p2 = AFLCParams(**ESTIMATES), AFLCParams(k_dm=0.9, **ESTIMATES)  # type: ignore[arg-type]
+    q, dq, ddq, q_d, dq_d = _signals()
+    rx = SlaveState(0, 0.0, q_d, dq_d, q_d, dq_d, dq_d, np.ones(B, bool))
+    m = _measurement(q, dq, ddq, 0 * q)
+    carried, _, _ = aflc.master_step(p1, aflc.master_init(p1, B), m, rx, DT)
+    assert carried.law is not None and carried.law.params is p1
+    fresh = aflc.AFLCState(carried.theta, carried.s, carried.fuzzy_nm)  # the same state without its law
+    _, with_law, _ = aflc.master_step(p2, carried, m, rx, DT)
+    _, without_law, _ = aflc.master_step(p2, fresh, m, rx, DT)
+    _, with_p1, _ = aflc.master_step(p1, carried, m, rx, DT)
+    np.testing.assert_array_equal(with_law.torque_nm, without_law.torque_nm)
+    assert not np.allclose(with_law.torque_nm, with_p1.torque_nm)
+
+
+def test_the_recorded_theta_norm_is_the_norm_of_the_centres_after_the_step() -> None:
+    # The kernel writes |theta| after its update; the record must show the centres the next tick starts from.
+    p = AFLCParams(**ESTIMATES)  # type: ignore[arg-type]
+    q, dq, ddq, q_d, dq_d = _signals()
+    rx = MasterState(0, 0.0, q_d, dq_d, q_d, dq_d, dq_d)
+    st, _, _ = aflc.slave_step(p, aflc.slave_init(p, B), _measurement(q, dq, ddq, 0 * q), rx, DT)
+    assert st.theta_norm is not None
+    np.testing.assert_allclose(aflc.theta_norm(st), np.sqrt((st.theta**2).sum(axis=(1, 2))), rtol=1e-12)
