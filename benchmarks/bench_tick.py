@@ -8,9 +8,9 @@ time per tick of each part the node loop (`runtime.loop.run_loop`) runs:
 - ``controller``: `common.tick.control` (measurement and controller half);
 - ``safety``: `runtime.loop.SafetyWatch.apply` (mode, safe state, limits);
 - ``record``: building the state record;
+- ``plant``: `common.tick.advance`;
 - ``publish``: handing the outgoing message and the record to the node's sender thread (`runtime.sender`,
   which encodes, puts and records them);
-- ``plant``: `common.tick.advance`;
 - ``tick``: all of the above in the loop's order (what ``tick_work_us`` of a node summary counts);
 
 and, off the loop's path but on its GIL: ``codec`` (the sender thread's encoding of the
@@ -59,7 +59,7 @@ from runtime.recorder import RecorderThread, SentCopy  # noqa: E402
 from runtime.sender import SenderThread, stamped  # noqa: E402
 from teleop.up import free_port  # noqa: E402
 
-PARTS = ("controller", "safety", "publish", "record", "plant", "tick", "codec", "validation", "zenoh_put", "writer")
+PARTS = ("controller", "safety", "record", "plant", "publish", "tick", "codec", "validation", "zenoh_put", "writer")
 
 
 class _Payload:
@@ -135,9 +135,9 @@ def one_round(
                                       "safe": 0, "tau_applied": applied.torque_nm, "tick": k, "rx_seq": rx.seq,
                                       "missed": 0}  # fmt: skip
             t6 = clock()
-            sender.send(out_.outgoing, stamp, record)
-            t7 = clock()
             state = tick.advance(side, out_.state, applied)
+            t7 = clock()
+            sender.send(out_.outgoing, stamp, record)
             t8 = clock()
             payload = pack(stamped(out_.outgoing, stamp))
             t8c = clock()
@@ -147,7 +147,7 @@ def one_round(
             writer.write_state(state_topic, record, stamp)
             t9 = clock()
             for name, took in (("validation", t1 - t0), ("controller", t3 - t2), ("safety", t4 - t3),
-                               ("record", t6 - t4), ("publish", t7 - t6), ("plant", t8 - t7),
+                               ("record", t6 - t4), ("plant", t7 - t6), ("publish", t8 - t7),
                                ("tick", t8 - t2), ("codec", t8c - t8), ("zenoh_put", t9p - t8c),
                                ("writer", t9 - t9p)):  # fmt: skip
                 total[name] += took

@@ -2,8 +2,8 @@
 and the tick's state record; the thread encodes the message, puts it on Zenoh and hands the exact bytes
 and the record on to be recorded.
 
-A Zenoh put, and the encoding before it, cost a node's loop more than its
-controller's law does; queued, they run as soon as the loop goes back to
+A Zenoh put, and the encoding before it, are more work than the controller
+half's compiled law (`benchmarks/bench_tick.py`); queued, they run as soon as the loop goes back to
 sleep (`idle`), before the recorder writes.  The relay holds each message
 from the stamp the loop took, written into it here, so the hand-over does not
 lengthen the delay a message is delivered at.  One queue put per tick: the loop

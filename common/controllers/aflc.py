@@ -219,6 +219,16 @@ def _law(p: AFLCParams, st: AFLCState, dt_s: float, *, master: bool) -> Law:
     return Law(p, dt_s, np.array(gains, dtype=float), sets, step, p.premises == "xs", fuzzy.is_robust(p.fuzzy), flat)
 
 
+def _adapted(
+    p: AFLCParams, law: Law, before: Vec, after: Vec, xi: Vec, s: Vec, norm: Vec, dt_s: float
+) -> tuple[Vec, Vec | None]:
+    """The centres after the step and their norm: the kernel's appendix-C update and the |theta| it wrote,
+    or the robust update of the old centres (its norm left to `theta_norm`)."""
+    if law.robust:
+        return fuzzy.robust_update(p.fuzzy, before, xi, s, dt_s, law.flat), None
+    return after, norm
+
+
 def slave_law(
     gains: Vec,
     xs: bool,
@@ -248,9 +258,7 @@ def slave_step(
     own = (m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm)
     out, theta, xi = slave_law(law.gains, law.xs, p.fuzzy, st.theta, own, rx, law.step, law.sets)
     tau, s, f, kept = out
-    norm = None if law.robust else kept
-    if law.robust:  # the robust update of the old centres in place of the kernel's appendix-C one
-        theta = fuzzy.robust_update(p.fuzzy, st.theta, xi, s, dt_s, law.flat)
+    theta, norm = _adapted(p, law, st.theta, theta, xi, s, kept, dt_s)
     tx = SlaveState(m.seq, m.t_s, m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm, m.tau_nm, m.contact)
     return AFLCState(theta, s, f, law, norm), Actuation(tau, p.k_ds), tx
 
@@ -275,9 +283,7 @@ def master_step(
         *law.sets, theta, xi, law.step, out,
     )  # fmt: skip
     tau, damping, s, f, kept = out
-    norm = None if law.robust else kept
-    if law.robust:  # the robust update of the old centres in place of the kernel's appendix-C one
-        theta = fuzzy.robust_update(p.fuzzy, st.theta, xi, s, dt_s, law.flat)
+    theta, norm = _adapted(p, law, st.theta, theta, xi, s, kept, dt_s)
     tx = MasterState(m.seq, m.t_s, m.q_rad, m.dq_rad_s, m.ddq_rad_s2, m.tau_nm, rx.tau_fb_nm)
     return AFLCState(theta, s, f, law, norm), Actuation(tau, damping), tx
 
