@@ -15,26 +15,28 @@ designed answer: the poison and deadline-reserved runs) is asserted on the
 judged run as on any other.
 
 Only when every attempt was disturbed *and* the machine itself was below its
-floor is a timing figure not judged.  After each disturbed attempt `machine_floor`
-runs `benchmarks/bench_floor.py`'s bare loop (the nodes' timer at their
-real-time priority, no work), then measures AFLC1's per-step cost in the
-test's own process (`teleop.cost`, as `benchmarks/bench_sim.py`).  If the
-loop misses more than FLOOR_OVERLOADED of its deadlines, or a step costs more
-than SLOW_MACHINE times REFERENCE_AFLC_STEP_US (the README's Speed table: the
-machine the bounds were measured on), after any of them, the test's timing
-assertions become a non-strict xfail that names the figures (`Excuse`).  The
-probe follows each attempt, not only the last, and the first probe that
-finds the machine below its floor ends the attempts: its timing figures are
-not judgeable now, and more runs on it would cost the suite minutes for a
-verdict already given.  The assertions still run, so a run that meets its
-bounds anyway shows as XPASS.
+floor is a timing figure not judged.  Each attempt runs under `cpu_watch.CpuWatch`:
+one watch per CPU, pinned and at a real-time priority above the project's
+loops, wakes every millisecond and counts the deadlines that went by while
+its CPU served no timer (no thread of the project can cause that; the kernel
+and the hypervisor can: a vCPU the host does not run for tens of
+milliseconds stalls every thread that sleeps on it).  After each disturbed
+attempt `machine_floor` takes what the watches saw *during* that attempt, then
+measures AFLC1's per-step cost in the test's own process (`teleop.cost`, as
+`benchmarks/bench_sim.py`).  If a watch missed more than FLOOR_OVERLOADED of
+its deadlines, or a step costs more than SLOW_MACHINE times
+REFERENCE_AFLC_STEP_US (the README's Speed table: the machine the bounds were
+measured on), after any of them, the test's timing assertions become a
+non-strict xfail that names the figures (`Excuse`).  The first attempt found
+below the floor ends the attempts: its timing figures are not judgeable now,
+and more runs on it would cost the suite minutes for a verdict already given.
+The assertions still run, so a run that meets its bounds anyway shows as
+XPASS.  A run that is not repeated (`excuse_if_below_floor`) is judged by a
+watch of the same length just after it.
 """
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -42,6 +44,7 @@ from pathlib import Path
 from typing import TypeVar
 
 import pytest
+from cpu_watch import CpuWatch, Watched
 
 from teleop.cost import us_per_step
 from teleop.delivery import delivery
@@ -50,40 +53,41 @@ from teleop.report import load
 ATTEMPTS = 3
 MEDIAN_BOUND_MS = 1.0  # the one-way delay's median, off the delay (either way)
 OVERLOADED = 0.05  # fraction of the ticks that missed their deadline
-FLOOR_OVERLOADED = 0.01  # fraction of deadlines a bare 1 kHz loop missed: the machine cannot judge timing
-FLOOR_SECONDS = 2.0
+FLOOR_OVERLOADED = 0.01  # fraction of its deadlines a CPU's watch missed: the machine cannot judge timing
+FLOOR_SECONDS = 2.0  # the watch after a run that is not repeated
 REFERENCE_AFLC_STEP_US = 10.0  # AFLC1's costlier compiled half per step on the bounds' machine, README "Speed"
 SLOW_MACHINE = 2.0  # a step this many times its reference: the machine is not the one the bounds came from
-REPO = Path(__file__).resolve().parents[1]
 T = TypeVar("T")
 
 
 @dataclass(frozen=True)
 class Floor:
-    """What the machine gave just now: a bare 1 kHz loop's missed fraction and the AFLC1 step cost (us)."""
+    """What the machine gave: the fraction of its 1 kHz deadlines the worse CPU's watch missed, its longest
+    stall (ms), and the AFLC1 step cost (us)."""
 
     missed: float
     aflc_step_us: float
+    longest_stall_ms: float = 0.0
 
     def overloaded(self) -> bool:
         return self.missed > FLOOR_OVERLOADED or self.aflc_step_us > SLOW_MACHINE * REFERENCE_AFLC_STEP_US
 
     def __str__(self) -> str:
         return (
-            f"a bare 1 kHz loop missed {self.missed:.2%} of its deadlines (bound {FLOOR_OVERLOADED:.0%}), "
-            f"an AFLC1 step took {self.aflc_step_us:.1f} us (bound {SLOW_MACHINE * REFERENCE_AFLC_STEP_US:g} us)"
+            f"the worse CPU's watch missed {self.missed:.2%} of its 1 kHz deadlines (bound "
+            f"{FLOOR_OVERLOADED:.0%}; its longest stall {self.longest_stall_ms:.1f} ms), an AFLC1 step took "
+            f"{self.aflc_step_us:.1f} us (bound {SLOW_MACHINE * REFERENCE_AFLC_STEP_US:g} us)"
         )
 
 
-def machine_floor(seconds: float = FLOOR_SECONDS) -> Floor:
-    """The machine's floor just now: `benchmarks/bench_floor.py`'s bare loop (its worker, at SCHED_FIFO 10
-    where permitted), then `benchmarks/bench_sim.py`'s step cost of AFLC1's costlier half."""
-    start_ns = time.monotonic_ns() + 1_000_000_000  # the interpreter starts within a second
-    cmd = [sys.executable, str(REPO / "benchmarks" / "bench_floor.py"), "--worker", "--seconds", repr(seconds)]
-    cmd += ["--work-us", "0", "--start-ns", str(start_ns)]
-    done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=60 + 10 * seconds, check=True)
-    missed = float(json.loads(done.stdout)["missed"])
-    return Floor(missed, max(us_per_step("aflc1", ticks=1000, repeats=3)))
+def machine_floor(watched: Watched | None = None, seconds: float = FLOOR_SECONDS) -> Floor:
+    """The machine's floor: what the CPUs' watches saw during a run (`watched`; None: a watch of `seconds`
+    now), then `benchmarks/bench_sim.py`'s step cost of AFLC1's costlier half."""
+    if watched is None:
+        with CpuWatch() as watch:
+            time.sleep(seconds)
+        watched = watch.watched
+    return Floor(watched.worst_missed(), max(us_per_step("aflc1", ticks=1000, repeats=3)), watched.longest_ms())
 
 
 @dataclass
@@ -103,26 +107,32 @@ def least_disturbed(
     judge: Callable[[T], tuple[bool, float, str]],
     attempts: int = ATTEMPTS,
     excuse: Excuse | None = None,
-    floor: Callable[[], Floor] = machine_floor,
+    floor: Callable[[Watched], Floor] = machine_floor,
+    watch: Callable[[], CpuWatch] = CpuWatch,
 ) -> T:
     """Run attempt 1, 2, ... until `judge` says not disturbed; the least disturbed result.
 
-    `judge(result)` -> (disturbed, score: lower is better, a line saying why).  With `excuse` given, the
-    machine's own floor (`floor()`) is probed after each disturbed attempt; the first probe below the floor
-    ends the attempts, and `excuse` gets a reason that names it.
+    `judge(result)` -> (disturbed, score: lower is better, a line saying why).  With `excuse` given, each
+    attempt runs under `watch()`, and after each disturbed attempt the machine's floor during it
+    (`floor(watched)`) is taken; the first below the floor ends the attempts, and `excuse` gets a reason
+    that names it.
     """
     tried: list[tuple[bool, float, int, str, T]] = []
     below: tuple[int, Floor] | None = None
     for attempt in range(1, attempts + 1):
-        result = run(attempt)
+        if excuse is None:
+            result = run(attempt)
+        else:
+            with watch() as watching:
+                result = run(attempt)
         disturbed, score, why = judge(result)
         tried.append((disturbed, score, attempt, why, result))
         if not disturbed:
             break
         print(f"attempt {attempt} disturbed: {why}")
         if excuse is not None:
-            now = floor()
-            print(f"after attempt {attempt}: {now}")
+            now = floor(watching.watched)
+            print(f"during attempt {attempt}: {now}")
             if now.overloaded():
                 below = (attempt, now)
                 break
@@ -130,15 +140,15 @@ def least_disturbed(
     print(f"judging attempt {best[2]}: {best[3]}")
     if excuse is not None and below is not None:
         judged = f"{'every attempt was' if len(tried) > 1 else 'the attempt was'} disturbed (judged: {best[3]})"
-        excuse.reason = below_floor(judged, f"after attempt {below[0]}", below[1])
+        excuse.reason = below_floor(judged, f"during attempt {below[0]}", below[1])
     return best[4]
 
 
 def excuse_if_below_floor(
     disturbed: bool, why: str, excuse: Excuse, floor: Callable[[], Floor] = machine_floor
 ) -> None:
-    """The rule for a run that is not repeated: when it was disturbed, the floor is probed right after it, and
-    if that was below, `excuse` gets the reason."""
+    """The rule for a run that is not repeated: when it was disturbed, the floor is taken right after it
+    (a watch of FLOOR_SECONDS), and if that was below, `excuse` gets the reason."""
     if disturbed:
         now = floor()
         print(f"disturbed: {why}; then {now}")

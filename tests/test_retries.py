@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from cpu_watch import Watched
 from retries import (
     FLOOR_OVERLOADED,
     REFERENCE_AFLC_STEP_US,
@@ -17,6 +18,18 @@ def always(disturbed: bool) -> tuple[bool, float, str]:
     return disturbed, 1.0 if disturbed else 0.0, "disturbed" if disturbed else "clean"
 
 
+class NoWatch:
+    """A stand-in for `CpuWatch` where the floor is given: it watches nothing."""
+
+    watched = Watched({}, (), None)
+
+    def __enter__(self) -> NoWatch:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        pass
+
+
 def test_a_clean_attempt_is_judged_and_the_machine_is_not_probed() -> None:
     # one clean run shows the machine could hold the bounds: nothing to excuse, no probe needed
     probed: list[int] = []
@@ -26,7 +39,9 @@ def test_a_clean_attempt_is_judged_and_the_machine_is_not_probed() -> None:
         return Floor(1.0, 1e6)
 
     excuse = Excuse()
-    result = least_disturbed(lambda i: i, lambda i: always(False), excuse=excuse, floor=probe)
+    result = least_disturbed(
+        lambda i: i, lambda i: always(False), excuse=excuse, floor=lambda _: probe(), watch=NoWatch
+    )
     assert (result, excuse.reason, probed) == (1, None, [])
 
 
@@ -34,7 +49,7 @@ def test_a_disturbed_attempt_on_a_machine_at_its_floor_is_repeated_and_a_clean_o
     # the machine could hold the bounds after attempt 1: the disturbance was passing, so attempt 2 is judged
     excuse = Excuse()
     fine = Floor(0.0, REFERENCE_AFLC_STEP_US)
-    result = least_disturbed(lambda i: i, lambda i: always(i < 2), excuse=excuse, floor=lambda: fine)
+    result = least_disturbed(lambda i: i, lambda i: always(i < 2), excuse=excuse, floor=lambda _: fine, watch=NoWatch)
     assert (result, excuse.reason) == (2, None)
 
 
@@ -48,24 +63,24 @@ def test_the_first_floor_below_ends_the_attempts_and_excuses_them() -> None:
         ran.append(attempt)
         return attempt
 
-    least_disturbed(run, lambda i: always(True), excuse=excuse, floor=lambda: next(floors))
-    assert ran == [1, 2] and excuse.reason is not None and "after attempt 2" in excuse.reason
+    least_disturbed(run, lambda i: always(True), excuse=excuse, floor=lambda _: next(floors), watch=NoWatch)
+    assert ran == [1, 2] and excuse.reason is not None and "during attempt 2" in excuse.reason
     assert "5.00%" in excuse.reason and "every attempt was disturbed" in excuse.reason
 
 
-def test_every_attempt_disturbed_on_a_machine_that_holds_a_bare_loop_at_full_speed_is_not_excused() -> None:
-    # the machine could run 1 kHz at its usual speed: the project's own code missed the bounds, so the test must fail
+def test_every_attempt_disturbed_on_a_machine_whose_cpus_kept_their_timers_is_not_excused() -> None:
+    # the machine served 1 kHz at its usual speed during the runs: the project's own code missed the bounds
     excuse = Excuse()
     fine = Floor(FLOOR_OVERLOADED / 2, REFERENCE_AFLC_STEP_US)
-    least_disturbed(lambda i: i, lambda i: always(True), excuse=excuse, floor=lambda: fine)
+    least_disturbed(lambda i: i, lambda i: always(True), excuse=excuse, floor=lambda _: fine, watch=NoWatch)
     assert excuse.reason is None
 
 
-def test_every_attempt_disturbed_on_a_machine_that_misses_a_bare_loop_is_excused_with_both_figures() -> None:
-    # a loop with no work missing its deadlines is the machine's load, not the code's: say so, with the numbers
+def test_every_attempt_disturbed_on_a_machine_whose_cpu_stalled_is_excused_with_both_figures() -> None:
+    # a watch above every thread of the project missing its deadlines is the machine's, not the code's
     excuse = Excuse()
     late = Floor(0.05, REFERENCE_AFLC_STEP_US)
-    least_disturbed(lambda i: i, lambda i: always(True), excuse=excuse, floor=lambda: late)
+    least_disturbed(lambda i: i, lambda i: always(True), excuse=excuse, floor=lambda _: late, watch=NoWatch)
     assert excuse.reason is not None and "5.00%" in excuse.reason and "judged: disturbed" in excuse.reason
 
 
@@ -73,11 +88,31 @@ def test_every_attempt_disturbed_on_a_machine_that_computes_slowly_is_excused() 
     # a CPU at a fraction of its speed holds a bare loop but not a node's tick work: the machine, not the code
     excuse = Excuse()
     slow = Floor(0.0, (SLOW_MACHINE + 1) * REFERENCE_AFLC_STEP_US)
-    least_disturbed(lambda i: i, lambda i: always(True), excuse=excuse, floor=lambda: slow)
+    least_disturbed(lambda i: i, lambda i: always(True), excuse=excuse, floor=lambda _: slow, watch=NoWatch)
     assert excuse.reason is not None and f"{(SLOW_MACHINE + 1) * REFERENCE_AFLC_STEP_US:.1f} us" in excuse.reason
 
 
 def test_the_machine_floor_is_a_fraction_of_deadlines_and_a_step_cost() -> None:
-    # a real bare loop (SCHED_FIFO where allowed) for a short while, then a real AFLC step
-    now = machine_floor(0.2)
+    # real watches on every CPU for a short while, then a real AFLC step
+    now = machine_floor(seconds=0.2)
     assert 0.0 <= now.missed <= 1.0 and now.aflc_step_us > 0.0
+
+
+def test_each_attempt_is_watched_and_its_floor_taken_from_its_own_watch() -> None:
+    # the floor that judges an attempt is the machine during that attempt, not before or after it
+    seen: list[Watched] = []
+    second = 1_000_000_000
+    watches = [Watched({0: ()}, (), None), Watched({0: ((second, 100), (second + 1, 400))}, (), None)]
+
+    class Recorded(NoWatch):
+        def __enter__(self) -> Recorded:
+            self.watched = watches.pop(0)
+            return self
+
+    def floor(watched: Watched) -> Floor:
+        seen.append(watched)
+        return Floor(watched.worst_missed(), REFERENCE_AFLC_STEP_US)
+
+    excuse = Excuse()
+    least_disturbed(lambda i: i, lambda i: always(True), excuse=excuse, floor=floor, watch=Recorded)
+    assert [w.worst_missed() for w in seen] == [0.0, 0.5] and "50.00%" in str(excuse.reason)
