@@ -121,6 +121,52 @@ class LoopFigures:
         return out
 
 
+@dataclass(frozen=True)
+class LoopEnd:
+    """What the loop kept, for its figures: sorting a run's timings takes milliseconds, so it waits
+    (`figures`) until the messages still due, one delay's worth after the last tick, have arrived."""
+
+    role: str
+    scheduled_ticks: int
+    sent: int
+    stop_tick: int
+    stopped_by_signal: bool
+    first_tick: int
+    timer: LoopTimer
+    step_ns: IntRing
+    cpu_ns: IntRing
+    parts: PartTimes
+    safety_transitions: tuple[SafetyTransition, ...]
+    final_mode: str
+    watchdog_s: float
+
+    def figures(self) -> LoopFigures:
+        st = self.timer.stats(end_tick=self.stop_tick)  # the wait that ended the run may have skipped past its end
+        work = self.step_ns.sorted()
+        return LoopFigures(
+            role=self.role,
+            ticks=self.sent,
+            scheduled_ticks=self.scheduled_ticks,
+            missed_deadlines=st.missed,
+            late=st.late,
+            skipped=st.skipped,
+            sent=self.sent,
+            period_p50_ms=st.period_p50_s * 1e3,
+            period_p99_ms=st.period_p99_s * 1e3,
+            period_max_ms=st.period_max_s * 1e3,
+            lateness_p99_ms=st.lateness_p99_s * 1e3,
+            tick_work_us_p50=percentile(work, 50) / 1e3,
+            tick_work_us_p99=percentile(work, 99) / 1e3,
+            tick_cpu_us_p50=percentile(self.cpu_ns.sorted(), 50) / 1e3,
+            tick_parts_us_p50=self.parts.medians(),
+            stopped_by_signal=self.stopped_by_signal,
+            safety_transitions=self.safety_transitions,
+            final_mode=self.final_mode,
+            watchdog_s=self.watchdog_s,
+            first_tick=self.first_tick,
+        )
+
+
 class SafetyWatch:
     """The safety layer of one node over a run: the mode, its transitions, and the loop's own stalls.
 
@@ -199,8 +245,8 @@ def run_loop(
     progress: bool,
     link_delay_s: float = 0.0,
     clock_ns: Callable[[], int] = time.time_ns,
-) -> LoopFigures:
-    """The fixed-period loop from the agreed wall-clock start `start_ns`; its figures.  The peer's
+) -> LoopEnd:
+    """The fixed-period loop from the agreed wall-clock start `start_ns`; what it kept, for its figures.  The peer's
     first message is due `link_delay_s` (the one-way delay) after the start: the watchdog counts from then.
     `clock_ns`: the wall clock of the start and the stamps (the relay's, `runtime.clock.NodeClock.now_ns`)."""
     dt = side.period_s
@@ -275,27 +321,18 @@ def run_loop(
         at = min(n, k + 1) if stop.is_set() else n
         for _ in range(3):
             control.send("stop", at_tick=at)
-    st = timer.stats(end_tick=stop_tick)  # the wait that ended the run may have skipped past its end
-    work = step_ns.sorted()
-    return LoopFigures(
+    return LoopEnd(
         role=side.role,
-        ticks=sent,
         scheduled_ticks=n,
-        missed_deadlines=st.missed,
-        late=st.late,
-        skipped=st.skipped,
         sent=sent,
-        period_p50_ms=st.period_p50_s * 1e3,
-        period_p99_ms=st.period_p99_s * 1e3,
-        period_max_ms=st.period_max_s * 1e3,
-        lateness_p99_ms=st.lateness_p99_s * 1e3,
-        tick_work_us_p50=percentile(work, 50) / 1e3,
-        tick_work_us_p99=percentile(work, 99) / 1e3,
-        tick_cpu_us_p50=percentile(cpu_ns.sorted(), 50) / 1e3,
-        tick_parts_us_p50=parts.medians(),
+        stop_tick=stop_tick,
         stopped_by_signal=stop.is_set(),
+        first_tick=first,
+        timer=timer,
+        step_ns=step_ns,
+        cpu_ns=cpu_ns,
+        parts=parts,
         safety_transitions=tuple(guard.transitions),
         final_mode=guard.state.mode,
         watchdog_s=watchdog.timeout_s,
-        first_tick=first,
     )

@@ -262,7 +262,7 @@ def run_node(role: NodeRole, argv: Sequence[str] | None = None) -> int:
         sender = SenderThread(pub, recorder.idle, SentCopy(recorder, role.sent_topic, role.state_topic))
         gc_watch = GcWatch()
         with deadline_reserved(args.loop_deadline_us * 1e-6, side.period_s, name) as loop_sched:
-            figures = run_loop(
+            ended = run_loop(
                 side,
                 float(setup.sim.duration_s),
                 start_ns,
@@ -284,7 +284,7 @@ def run_node(role: NodeRole, argv: Sequence[str] | None = None) -> int:
         while time.monotonic() < drain_until:
             time.sleep(0.02)
         summary = RunSummary(
-            loop=figures,
+            loop=ended.figures(),
             gc=gc_watch.summary(),
             realtime=realtime or f"SCHED_FIFO {args.rt_priority}",
             loop_sched=loop_sched,

@@ -38,8 +38,8 @@ length of the kernel's fair-server budget for normal programs, README "Load")
 lifts it past 3 ms on its own.  A run with more than 5 % of the ticks missed, or the p99 or the median
 past its bound, is therefore repeated, up to three runs, and the least
 disturbed one is judged, bounds included (`tests/retries.py`); only if every
-run was disturbed and the machine's floor measured then is off too (a bare
-1 kHz loop missing deadlines, or an AFLC step far over its benchmark cost) are
+run was disturbed and the machine's floor measured then is off too (a CPU's
+watch missing deadlines during the run, or an AFLC step far over its benchmark cost) are
 the median, tail and tracking a non-strict xfail that says so.
 """
 
@@ -131,6 +131,18 @@ def test_the_delay_median_is_the_delay(judged: Judged, request: pytest.FixtureRe
     excuse.apply(request)
     for f in check_delivery(out, DELAY_S).values():
         assert abs(f["p50"] - DELAY_S * 1e3) < MEDIAN_TOL_MS
+
+
+def test_the_last_messages_arrive_at_the_delay_like_the_others(judged: Judged, request: pytest.FixtureRequest) -> None:
+    # the last delay's worth of messages arrives after both loops have ended: a node that sorted its timings
+    # for the summary then, at its loop's priority, held them up in the relay and in its own arrival
+    _, out, _, excuse = judged
+    excuse.apply(request)
+    for node, topic in (("slave", topics.M2S_DELIVERED), ("master", topics.S2M_DELIVERED)):
+        log = seq_log(out / f"{node}.mcap", topic)
+        last_ns = max(publish for _, _, publish in log) - round(DELAY_S * 1e9)  # delivered once the loops ended
+        over_ms = sorted((arrival - publish) / 1e6 - DELAY_S * 1e3 for _, arrival, publish in log if publish >= last_ns)
+        assert over_ms[int(0.99 * len(over_ms))] < P99_TOL_MS, (node, over_ms[-5:])
 
 
 def test_both_loops_start_at_the_agreed_tick(judged: Judged) -> None:
