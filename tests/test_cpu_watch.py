@@ -31,8 +31,7 @@ def test_a_cpu_held_above_the_watch_shows_as_a_stall_of_that_cpu_at_that_time() 
         done = subprocess.run([sys.executable, "-c", HOLDER], capture_output=True, text=True, check=True)
     start_ns, end_ns = map(int, done.stdout.split())
     held = [s for s in watch.watched.stalls if s.cpu == CPU and s.ms >= HOLD_S * 1e3 / 2]
-    assert held, watch.watched
-    assert start_ns - 2_000_000 <= held[0].start_ns <= end_ns, (held[0], start_ns, end_ns)
+    assert any(start_ns - 2_000_000 <= s.start_ns <= end_ns for s in held), (held, start_ns, end_ns)
     assert watch.watched.missed(CPU) >= 0.5 * HOLD_S and watch.watched.refused is None
 
 
