@@ -6,11 +6,11 @@ loops (a SCHED_DEADLINE loop, `--loop-deadline-us`, preempts it for at most
 its budget, less than a period): no thread of the project can keep it
 from running for a period, only the kernel and the hypervisor can (a vCPU
 the host does not run serves no timer, and every thread whose timer sits on
-it waits with it).  Each process sleeps to a deadline every `PERIOD_S`,
-without spinning.  A wake-up a period or more late is a miss, counted by
-the deadlines that went by; one later than `STALL_S` is also a stall, with
-when it began (CLOCK_REALTIME, the clock the run's stamps are on) and how
-long it lasted.
+it waits with it).  Each process keeps a `PERIOD_S` deadline on the
+nodes' `channel.loop.LoopTimer`, without spinning, and notes each wake-up a
+period or more late: when the deadline it was late for fell (CLOCK_REALTIME,
+the clock the run's stamps are on) and by how long.  Every period in that
+time is a missed deadline; a wake-up later than `STALL_S` is a stall.
 
     python tests/cpu_watch.py --cpu 0   # runs until SIGTERM (at most --max-s), then prints its figures as JSON
 """
@@ -30,6 +30,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from channel.loop import LoopTimer  # noqa: E402
 from channel.realtime import make_realtime  # noqa: E402
 
 WATCH_RT_PRIORITY = 20  # above the loops (channel.realtime.LOOP_RT_PRIORITY), below the e-stop's command
@@ -41,41 +42,48 @@ WINDOW_S = 1.0  # the missed fraction is the worst second's: a watch spans a run
 
 @dataclass(frozen=True)
 class Stall:
-    """One CPU's stall: when it began (CLOCK_REALTIME, ns) and how long it lasted (ms)."""
+    """One CPU's late wake-up: the deadline it was late for (CLOCK_REALTIME, ns) and by how long (ms)."""
 
     cpu: int
     start_ns: int
     ms: float
 
+    def missed(self) -> int:
+        """The deadlines that went by before the watch woke."""
+        return int(self.ms // (PERIOD_S * 1e3))
+
 
 @dataclass(frozen=True)
 class Watched:
-    """What the watches saw over a span: per CPU each late wake-up (CLOCK_REALTIME ns, the deadlines that
-    went by before it), each stall over STALL_S, and why a watch was weaker than meant (None: it was not)."""
+    """What the watches saw over a span: every wake-up a period or more late, and why a watch was weaker
+    than meant (None: it was not)."""
 
-    misses: dict[int, tuple[tuple[int, int], ...]]
-    stalls: tuple[Stall, ...]
-    refused: str | None  # why a watch could not be pinned or made real-time
+    lates: tuple[Stall, ...]
+    cpus: frozenset[int]
+    refused: str | None  # why a watch could not be pinned or made real-time, or gave no figures
 
     def missed(self, cpu: int, window_s: float = WINDOW_S) -> float:
         """The largest fraction of its deadlines `cpu`'s watch missed within any `window_s`."""
-        times = [t for t, _ in self.misses[cpu]]
-        counts = [n for _, n in self.misses[cpu]]
+        own = [s for s in self.lates if s.cpu == cpu]
         worst = inside = first = 0
-        for last, t in enumerate(times):
-            inside += counts[last]
-            while t - times[first] >= window_s * 1e9:
-                inside -= counts[first]
+        for last in own:
+            inside += last.missed()
+            while last.start_ns - own[first].start_ns >= window_s * 1e9:
+                inside -= own[first].missed()
                 first += 1
             worst = max(worst, inside)
         return worst * PERIOD_S / window_s
 
     def worst_missed(self) -> float:
         """The worse CPU's `missed`."""
-        return max((self.missed(cpu) for cpu in self.misses), default=0.0)
+        return max((self.missed(cpu) for cpu in self.cpus), default=0.0)
+
+    def stalls(self) -> tuple[Stall, ...]:
+        """The wake-ups later than STALL_S."""
+        return tuple(s for s in self.lates if s.ms > STALL_S * 1e3)
 
     def longest_ms(self) -> float:
-        return max((s.ms for s in self.stalls), default=0.0)
+        return max((s.ms for s in self.lates), default=0.0)
 
     def __str__(self) -> str:
         where = f" ({self.refused})" if self.refused else ""
@@ -86,11 +94,11 @@ class Watched:
 
 
 class CpuWatch:
-    """One watch process per CPU from `start` to `stop` (a context manager)."""
+    """One watch process per CPU for the span of a `with` block."""
 
     def __init__(self) -> None:
         self._procs: list[subprocess.Popen[str]] = []
-        self.watched = Watched({}, (), None)
+        self.watched = Watched((), frozenset(), None)
 
     def __enter__(self) -> CpuWatch:
         cmd = [sys.executable, str(Path(__file__).resolve()), "--cpu"]
@@ -104,8 +112,8 @@ class CpuWatch:
         return self
 
     def __exit__(self, *_exc: object) -> None:
-        misses: dict[int, tuple[tuple[int, int], ...]] = {}
-        stalls: list[Stall] = []
+        lates: list[Stall] = []
+        cpus: set[int] = set()
         refused: str | None = None
         for proc in self._procs:
             proc.send_signal(signal.SIGTERM)
@@ -115,15 +123,15 @@ class CpuWatch:
             except json.JSONDecodeError:  # a watch that died gives no figures: the run is judged without them
                 refused = refused or f"a watch gave no figures ({err.strip()[-200:] or f'exit {proc.returncode}'})"
                 continue
-            misses[figures["cpu"]] = tuple((t, n) for t, n in figures["misses"])
-            stalls += [Stall(figures["cpu"], start, ms) for start, ms in figures["stalls"]]
+            cpus.add(figures["cpu"])
+            lates += [Stall(figures["cpu"], start, ms) for start, ms in figures["lates"]]
             refused = refused or figures["refused"]
-        self.watched = Watched(misses, tuple(sorted(stalls, key=lambda s: s.start_ns)), refused)
+        self.watched = Watched(tuple(sorted(lates, key=lambda s: s.start_ns)), frozenset(cpus), refused)
 
 
 def watch(cpu: int, max_s: float) -> None:
-    """Pin to `cpu`, go real-time, wake every PERIOD_S until SIGTERM (or `max_s`, should its parent be
-    gone); print the misses and stalls as JSON."""
+    """Pin to `cpu`, go real-time, keep `channel.loop.LoopTimer`'s deadlines (no spin) until SIGTERM (or
+    `max_s`, should its parent be gone); print every wake-up a period or more late as JSON."""
     stopping: list[int] = []
     signal.signal(signal.SIGTERM, lambda signum, _frame: stopping.append(signum))
     refused = None
@@ -133,23 +141,14 @@ def watch(cpu: int, max_s: float) -> None:
         refused = f"not pinned to CPU {cpu}: {exc.strerror}"
     refused = refused or make_realtime(WATCH_RT_PRIORITY)
     print("ready", flush=True)
-    period_ns, stall_ns = round(PERIOD_S * 1e9), round(STALL_S * 1e9)
-    misses: list[tuple[int, int]] = []  # (CLOCK_REALTIME ns at the deadline, deadlines gone by since)
-    stalls: list[tuple[int, float]] = []
-    deadline = time.monotonic_ns() + period_ns
-    end = deadline + round(max_s * 1e9)
-    while not stopping and deadline < end:
-        time.sleep(max(0, deadline - time.monotonic_ns()) / 1e9)
-        now = time.monotonic_ns()
-        late = now - deadline
-        passed = late // period_ns  # the deadlines after this one that went by before it woke
-        if passed:
-            misses.append((time.time_ns() - late, passed))
-        if late > stall_ns:
-            stalls.append((time.time_ns() - late, late / 1e6))
-        deadline += (1 + passed) * period_ns
-    figures = {"cpu": cpu, "misses": misses, "stalls": stalls, "refused": refused}
-    print(json.dumps(figures), flush=True)
+    timer = LoopTimer(PERIOD_S, spin_s=0.0)
+    lates: list[tuple[int, float]] = []  # (CLOCK_REALTIME ns of the deadline, how late it woke, ms)
+    while not stopping and timer.next_tick * PERIOD_S < max_s:
+        k = timer.wait_next()  # after a stall it returns the late tick, then skips what went by
+        late_ns = time.monotonic_ns() - timer.deadline_ns(k)
+        if late_ns >= timer.period_ns:
+            lates.append((time.time_ns() - late_ns, late_ns / 1e6))
+    print(json.dumps({"cpu": cpu, "lates": lates, "refused": refused}), flush=True)
 
 
 if __name__ == "__main__":

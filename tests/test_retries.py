@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from cpu_watch import Watched
+from cpu_watch import Stall, Watched
 from retries import (
     FLOOR_OVERLOADED,
     REFERENCE_AFLC_STEP_US,
@@ -21,7 +21,7 @@ def always(disturbed: bool) -> tuple[bool, float, str]:
 class NoWatch:
     """A stand-in for `CpuWatch` where the floor is given: it watches nothing."""
 
-    watched = Watched({}, (), None)
+    watched = Watched((), frozenset(), None)
 
     def __enter__(self) -> NoWatch:
         return self
@@ -102,7 +102,8 @@ def test_each_attempt_is_watched_and_its_floor_taken_from_its_own_watch() -> Non
     # the floor that judges an attempt is the machine during that attempt, not before or after it
     seen: list[Watched] = []
     second = 1_000_000_000
-    watches = [Watched({0: ()}, (), None), Watched({0: ((second, 100), (second + 1, 400))}, (), None)]
+    late = (Stall(0, second, 100.0), Stall(0, second + 1, 400.0))
+    watches = [Watched((), frozenset({0}), None), Watched(late, frozenset({0}), None)]
 
     class Recorded(NoWatch):
         def __enter__(self) -> Recorded:
