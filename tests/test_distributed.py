@@ -58,6 +58,7 @@ from delivery import check_delivery, check_no_loss, node_summary, seq_log
 from live_peers import stop_process, wait_for_hello
 from retries import Excuse, judge_timing, least_disturbed
 
+from channel.loop import percentile
 from common import topics
 from common.simulator import simulate
 from runtime.config import build_setup
@@ -142,7 +143,7 @@ def test_the_last_messages_arrive_at_the_delay_like_the_others(judged: Judged, r
         log = seq_log(out / f"{node}.mcap", topic)
         last_ns = max(publish for _, _, publish in log) - round(DELAY_S * 1e9)  # delivered once the loops ended
         over_ms = sorted((arrival - publish) / 1e6 - DELAY_S * 1e3 for _, arrival, publish in log if publish >= last_ns)
-        assert over_ms[int(0.99 * len(over_ms))] < P99_TOL_MS, (node, over_ms[-5:])
+        assert percentile(over_ms, 99) < P99_TOL_MS, (node, over_ms[-5:])
 
 
 def test_both_loops_start_at_the_agreed_tick(judged: Judged) -> None:
