@@ -24,7 +24,8 @@ milliseconds stalls every thread that sleeps on it).  After each disturbed
 attempt `machine_floor` takes what the watches saw *during* that attempt, then
 measures AFLC1's per-step cost in the test's own process (`teleop.cost`, as
 `benchmarks/bench_sim.py`).  If a watch missed more than FLOOR_OVERLOADED of
-its deadlines, or a step costs more than SLOW_MACHINE times
+its deadlines within any one second (`cpu_watch.WINDOW_S`: a watch spans the
+run's start-up and drain too), or a step costs more than SLOW_MACHINE times
 REFERENCE_AFLC_STEP_US (the README's Speed table: the machine the bounds were
 measured on), after any of them, the test's timing assertions become a
 non-strict xfail that names the figures (`Excuse`).  The first attempt found
@@ -32,7 +33,7 @@ below the floor ends the attempts: its timing figures are not judgeable now,
 and more runs on it would cost the suite minutes for a verdict already given.
 The assertions still run, so a run that meets its bounds anyway shows as
 XPASS.  A run that is not repeated (`excuse_if_below_floor`) is judged by a
-watch of the same length just after it.
+watch of FLOOR_SECONDS just after it.
 """
 
 from __future__ import annotations
