@@ -9,11 +9,17 @@ timed at each tick, with four ways of waiting for the next 1 ms deadline:
 - ``back-to-back``: no wait;
 - ``poll``: polling the clock (no system call: the CPU never idles);
 - ``poll+yield``: `channel.loop.spin_until`, polling with `os.sched_yield` at each turn (a system call per turn);
-- ``sleep``: the nodes' `channel.loop.LoopTimer` with no spin (the CPU idles until the deadline).
+- ``sleep``: the nodes' `channel.loop.LoopTimer` with no spin (the CPU idles until the deadline);
+- ``rehearsed``: as ``sleep``, but woken `--lead-us` before the deadline to run `tick.control` once
+  (its output dropped), then polling the clock to the deadline (a probe, not what the nodes do).
 
 Prints, per side and wait, the median over ticks (the first 200 left out) of
-``control``, ``advance`` and their sum, then the median of those over
-rounds, in µs, and each wait's sum over back-to-back's (of the same row kind).  With ``--kernels``
+``control``, ``advance`` and their sum, and of ``again``, the same
+`tick.control` run once more right after (its output dropped), then the
+median of those over rounds, in µs; each wait's sum over back-to-back's (of
+the same row kind); and ``cpu``, the thread's CPU time per tick over the
+round, the wait included.  ``again`` and ``rehearsed`` tell whether what a
+sleep costs the next tick is the wake-up or the tick's code found cold.  With ``--kernels``
 (aflc1, aflc2) each wait gets a second row, ``kernels``: the side's compiled
 loops alone, the controller half's law (`common.controllers.aflc`) and the
 plant's integrator (`common.plant`), on arrays built once, so the rest of a
@@ -42,15 +48,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 from msgpack import Packer  # noqa: E402
 
-from channel.loop import LoopTimer, spin_until  # noqa: E402
+from channel.loop import LoopTimer, sleep_then_spin, spin_until  # noqa: E402
 from common import environment, plant, tick  # noqa: E402
 from common.controllers import aflc, fuzzy  # noqa: E402
 from common.params import AFLCParams  # noqa: E402
 from common.safety import SafetyParams  # noqa: E402
 from runtime.config import build_setup  # noqa: E402
 
-PARTS = ("control", "advance", "tick")
-WAITS = ("back-to-back", "poll", "poll+yield", "sleep")
+PARTS = ("control", "advance", "tick", "again", "cpu")
+WAITS = ("back-to-back", "poll", "poll+yield", "sleep", "rehearsed")
 PERIOD_NS = 1_000_000
 WARM_TICKS = 200
 TORQUE_MAX_NM = SafetyParams().torque_max_nm
@@ -180,20 +186,29 @@ class _TickParts:
         assert self.out is not None
         self.state = tick.advance(self.side, self.out.state, self.out.actuation)
 
+    def rehearse(self) -> None:
+        """`tick.control` of the tick due next, its output dropped (the tick is pure: nothing moves)."""
+        tick.control(self.side, self.state, self.k, self.k * self.side.period_s, self.rx)
+
     def idle(self) -> None:
         """Nothing to do between ticks."""
 
 
-def one_round(side: tick.Side, ticks: int, wait: str, kind: str = "tick") -> dict[str, float]:
+def one_round(side: tick.Side, ticks: int, wait: str, kind: str = "tick", lead_ns: int = 0) -> dict[str, float]:
     """Median µs of each part over `ticks` ticks of `side`, waiting `wait` before each (`kind`, of `KINDS`:
-    the pure tick, the compiled loops alone, or the lean sketch around them)."""
+    the pure tick, the compiled loops alone, or the lean sketch around them; only the pure tick has
+    ``again`` and the ``rehearsed`` wait, woken `lead_ns` early), and the CPU time per tick."""
     parts = KINDS[kind](side)
+    rehearse = parts.rehearse if isinstance(parts, _TickParts) else None
     control, advance = parts.control, parts.advance
     due_ns = time.monotonic_ns() + 10 * PERIOD_NS
     timer = LoopTimer(PERIOD_NS / 1e9, start_ns=due_ns, spin_s=0.0) if wait == "sleep" else None
     taken: dict[str, list[float]] = {name: [] for name in PARTS}
     clk = time.perf_counter_ns
+    cpu0 = 0
     for k in range(ticks + WARM_TICKS):
+        if k == WARM_TICKS:
+            cpu0 = time.thread_time_ns()
         parts.idle()
         if timer is not None:
             timer.wait_next()
@@ -203,15 +218,25 @@ def one_round(side: tick.Side, ticks: int, wait: str, kind: str = "tick") -> dic
         elif wait == "poll":
             _poll(due_ns)
             due_ns += PERIOD_NS
+        elif wait == "rehearsed" and rehearse is not None:
+            sleep_then_spin(due_ns - lead_ns, 0)
+            rehearse()
+            _poll(due_ns)
+            due_ns += PERIOD_NS
         t0 = clk()
         control()
         t1 = clk()
         advance()
         t2 = clk()
+        if rehearse is not None:
+            rehearse()
+        t3 = clk()
         if k >= WARM_TICKS:
-            for name, took in (("control", t1 - t0), ("advance", t2 - t1), ("tick", t2 - t0)):
+            for name, took in (("control", t1 - t0), ("advance", t2 - t1), ("tick", t2 - t0), ("again", t3 - t2)):
                 taken[name].append(took / 1e3)
-    return {name: statistics.median(values) for name, values in taken.items()}
+    cpu_us = (time.thread_time_ns() - cpu0) / ticks / 1e3
+    medians = {name: statistics.median(values) for name, values in taken.items() if name != "cpu"}
+    return {**medians, "again": medians["again"] if rehearse is not None else math.nan, "cpu": cpu_us}
 
 
 KINDS: dict[str, Callable[[tick.Side], _TickParts | _Kernels]] = {"tick": _TickParts, "kernels": _Kernels,
@@ -224,18 +249,21 @@ def main() -> None:
     p.add_argument("--ticks", type=int, default=3000)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--kernels", action="store_true", help="also the compiled loops alone and the lean sketch")
+    p.add_argument("--lead-us", type=float, default=200.0, help="rehearsed: the wake-up before each deadline")
     args = p.parse_args()
     if args.kernels and not args.controller.startswith("aflc"):
         p.error("--kernels times the AFLC halves' compiled laws: --controller aflc1 or aflc2")
     setup = build_setup(args.controller, "hard", 0.25, (args.ticks + WARM_TICKS) * 1e-3)
-    print(f"{args.controller}, {args.ticks} ticks per round, median over {args.rounds} rounds (µs per tick)")
+    print(f"{args.controller}, {args.ticks} ticks per round, median over {args.rounds} rounds (µs per tick; "
+          f"rehearsed {args.lead_us:g} µs ahead)")  # fmt: skip
     print(f"{'side':8s}{'wait':>22s}" + "".join(f"{name:>10s}" for name in PARTS) + f"{'ratio':>8s}")
     with np.errstate(all="ignore"):
         for side in (tick.master_side(setup), tick.slave_side(setup)):
             base = dict.fromkeys(KINDS, float("nan"))
             for wait in WAITS:
-                for kind in KINDS if args.kernels else ("tick",):
-                    rounds = [one_round(side, args.ticks, wait, kind) for _ in range(args.rounds)]
+                for kind in KINDS if args.kernels and wait != "rehearsed" else ("tick",):
+                    lead_ns = round(args.lead_us * 1e3)
+                    rounds = [one_round(side, args.ticks, wait, kind, lead_ns) for _ in range(args.rounds)]
                     med = {name: statistics.median(r[name] for r in rounds) for name in PARTS}
                     if wait == "back-to-back":
                         base[kind] = med["tick"]
