@@ -272,7 +272,8 @@ def run_flooded(out: Path) -> tuple[subprocess.CompletedProcess[str], dict[str, 
 
 @pytest.mark.xfail(
     strict=False,
-    reason="open in issue 10: a flood near its aimed 10x rate still slows the nodes: with the compiled AFLC "
+    reason="left open when issue 10 was resolved (--insecure only: the default ACL refuses the flooder): "
+    "a flood near its aimed 10x rate still slows the nodes: with the compiled AFLC "
     "(2026-12-21, alone) floods that reached 1,680 and 2,395 messages/s left 1.9 and 2.8 % of the ticks missed and "
     "the tracking within its tolerance; 3,251/s left 5.7 % missed and position rms 0.0862 rad against the "
     "simulator's 0.0302, 8,503/s 13.9 % missed; with the plant and the port compiled too, 4,025/s and 5,848/s "
