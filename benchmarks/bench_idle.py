@@ -4,7 +4,7 @@
 
 Per side (batch of one, the scenario of `teleop up`), `common.tick.control`
 and `common.tick.advance` alone (no Zenoh, no recorder, no other thread),
-timed at each tick, with four ways of waiting for the next 1 ms deadline:
+timed at each tick, with five ways of waiting for the next 1 ms deadline:
 
 - ``back-to-back``: no wait;
 - ``poll``: polling the clock (no system call: the CPU never idles);
@@ -14,12 +14,13 @@ timed at each tick, with four ways of waiting for the next 1 ms deadline:
   (its output dropped), then polling the clock to the deadline (a probe, not what the nodes do).
 
 Prints, per side and wait, the median over ticks (the first 200 left out) of
-``control``, ``advance`` and their sum, and of ``again``, the same
-`tick.control` run once more right after (its output dropped), then the
-median of those over rounds, in µs; each wait's sum over back-to-back's (of
-the same row kind); and ``cpu``, the thread's CPU time per tick over the
-round, the wait included.  ``again`` and ``rehearsed`` tell whether what a
-sleep costs the next tick is the wake-up or the tick's code found cold.  With ``--kernels``
+``control``, ``advance`` and their sum, and of ``again``, `tick.control`
+run once more right after the tick (the next tick's, its output dropped),
+then the median of those over rounds, in µs; each wait's sum over
+back-to-back's (of the same row kind); and ``cpu``, the thread's CPU time
+per tick over the round, the wait, the rehearsal and ``again`` included.
+``again`` and ``rehearsed`` tell whether what a sleep costs the next tick is
+the wake-up or the tick's code found cold.  With ``--kernels``
 (aflc1, aflc2) each wait gets a second row, ``kernels``: the side's compiled
 loops alone, the controller half's law (`common.controllers.aflc`) and the
 plant's integrator (`common.plant`), on arrays built once, so the rest of a
@@ -55,7 +56,8 @@ from common.params import AFLCParams  # noqa: E402
 from common.safety import SafetyParams  # noqa: E402
 from runtime.config import build_setup  # noqa: E402
 
-PARTS = ("control", "advance", "tick", "again", "cpu")
+TIMED = ("control", "advance", "tick", "again")
+PARTS = (*TIMED, "cpu")
 WAITS = ("back-to-back", "poll", "poll+yield", "sleep", "rehearsed")
 PERIOD_NS = 1_000_000
 WARM_TICKS = 200
@@ -187,7 +189,7 @@ class _TickParts:
         self.state = tick.advance(self.side, self.out.state, self.out.actuation)
 
     def rehearse(self) -> None:
-        """`tick.control` of the tick due next, its output dropped (the tick is pure: nothing moves)."""
+        """`tick.control` of the tick due next, its output dropped (`tick.control` is pure: nothing moves)."""
         tick.control(self.side, self.state, self.k, self.k * self.side.period_s, self.rx)
 
     def idle(self) -> None:
@@ -203,7 +205,7 @@ def one_round(side: tick.Side, ticks: int, wait: str, kind: str = "tick", lead_n
     control, advance = parts.control, parts.advance
     due_ns = time.monotonic_ns() + 10 * PERIOD_NS
     timer = LoopTimer(PERIOD_NS / 1e9, start_ns=due_ns, spin_s=0.0) if wait == "sleep" else None
-    taken: dict[str, list[float]] = {name: [] for name in PARTS}
+    taken: dict[str, list[float]] = {name: [] for name in TIMED}
     clk = time.perf_counter_ns
     cpu0 = 0
     for k in range(ticks + WARM_TICKS):
@@ -218,7 +220,8 @@ def one_round(side: tick.Side, ticks: int, wait: str, kind: str = "tick", lead_n
         elif wait == "poll":
             _poll(due_ns)
             due_ns += PERIOD_NS
-        elif wait == "rehearsed" and rehearse is not None:
+        elif wait == "rehearsed":
+            assert rehearse is not None, "only the pure tick is rehearsed"
             sleep_then_spin(due_ns - lead_ns, 0)
             rehearse()
             _poll(due_ns)
@@ -235,7 +238,7 @@ def one_round(side: tick.Side, ticks: int, wait: str, kind: str = "tick", lead_n
             for name, took in (("control", t1 - t0), ("advance", t2 - t1), ("tick", t2 - t0), ("again", t3 - t2)):
                 taken[name].append(took / 1e3)
     cpu_us = (time.thread_time_ns() - cpu0) / ticks / 1e3
-    medians = {name: statistics.median(values) for name, values in taken.items() if name != "cpu"}
+    medians = {name: statistics.median(values) for name, values in taken.items()}
     return {**medians, "again": medians["again"] if rehearse is not None else math.nan, "cpu": cpu_us}
 
 
@@ -254,6 +257,7 @@ def main() -> None:
     if args.kernels and not args.controller.startswith("aflc"):
         p.error("--kernels times the AFLC halves' compiled laws: --controller aflc1 or aflc2")
     setup = build_setup(args.controller, "hard", 0.25, (args.ticks + WARM_TICKS) * 1e-3)
+    lead_ns = round(args.lead_us * 1e3)
     print(f"{args.controller}, {args.ticks} ticks per round, median over {args.rounds} rounds (µs per tick; "
           f"rehearsed {args.lead_us:g} µs ahead)")  # fmt: skip
     print(f"{'side':8s}{'wait':>22s}" + "".join(f"{name:>10s}" for name in PARTS) + f"{'ratio':>8s}")
@@ -262,7 +266,6 @@ def main() -> None:
             base = dict.fromkeys(KINDS, float("nan"))
             for wait in WAITS:
                 for kind in KINDS if args.kernels and wait != "rehearsed" else ("tick",):
-                    lead_ns = round(args.lead_us * 1e3)
                     rounds = [one_round(side, args.ticks, wait, kind, lead_ns) for _ in range(args.rounds)]
                     med = {name: statistics.median(r[name] for r in rounds) for name in PARTS}
                     if wait == "back-to-back":
