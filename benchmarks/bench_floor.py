@@ -31,9 +31,10 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -80,6 +81,21 @@ def run_loops(count: int, args: argparse.Namespace, work_us: float) -> Run:
         procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True))
     results = [json.loads(p.communicate()[0]) for p in procs]
     return Run(*(max(r[key] for r in results) for key in ("missed", "period_p99_ms", "period_max_ms")), work_us)
+
+
+def field_medians(runs: Sequence[Any]) -> dict[str, float]:
+    """The median over `runs` (instances of one dataclass of numbers) of each of its fields."""
+    return {f.name: statistics.median(getattr(x, f.name) for x in runs) for f in fields(runs[0])}
+
+
+def print_medians(
+    columns: Sequence[str], results: Mapping[str, Sequence[Any]], cells: Callable[[dict[str, float]], str]
+) -> None:
+    """A Markdown table: per configuration its name, then `cells` of its `field_medians` (the other columns)."""
+    print("| " + " | ".join(columns) + " |")
+    print("|" + "---|" * len(columns))
+    for name, runs in results.items():
+        print(f"| {name} | {cells(field_medians(runs))} |" if runs else f"| {name} | every round failed |")
 
 
 def run_system(args: argparse.Namespace) -> Run | None:
@@ -146,15 +162,9 @@ def main() -> None:
             hog.kill()
     print(f"\n{args.seconds:g} s runs, {args.rounds} rounds, medians (work {args.work_us:g} us, spin {args.spin:g} s, "
           f"{args.hogs} CPU-bound programs beside):")  # fmt: skip
-    print("| configuration | missed deadlines | period p99 ms | period max ms | tick work p50 µs |")
-    print("|---|---|---|---|---|")
-    for name, runs in results.items():
-        if not runs:
-            print(f"| {name} | every round failed | | | |")
-            continue
-        m = {key: statistics.median(getattr(x, key) for x in runs) for key in (f.name for f in fields(Run))}
-        figures = f"{m['missed']:.3%} | {m['period_p99_ms']:.3f} | {m['period_max_ms']:.3f} | {m['work_us']:.0f}"
-        print(f"| {name} | {figures} |")
+    columns = ("configuration", "missed deadlines", "period p99 ms", "period max ms", "tick work p50 µs")
+    print_medians(columns, results, lambda m: f"{m['missed']:.3%} | {m['period_p99_ms']:.3f} | "
+                  f"{m['period_max_ms']:.3f} | {m['work_us']:.0f}")  # fmt: skip
     for name, n in failed.items():
         print(f"{name}: {n} of {args.rounds} rounds failed (not in the medians)")
 
