@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 import os
-import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -30,11 +29,7 @@ from common.controllers.base import Actuation, Measurement
 from common.messages import MasterState, Message, SlaveState
 from common.params import AFLCParams
 from common.safety import SafetyParams
-from runtime.control import Control
-from runtime.inbox import Inbox
 from runtime.loop import PART_EVERY, SLAVE_PHASE, WORK_HISTORY, LoopEnd, PartTimes, SafetyWatch
-from runtime.recorder import RecorderThread
-from runtime.sender import SenderThread
 
 LEVEL = int(os.environ.get("TELEOP_BENCH_LEAN", "1"))
 
@@ -140,19 +135,10 @@ class LeanSide:
         self.advance(k, torque_nm, damping)
 
 
-def run_loop(
-    side: tick.Side,
-    duration_s: float,
-    start_ns: int,
-    stop: threading.Event,
-    inbox: Inbox,
-    sender: SenderThread,
-    control: Control,
-    recorder: RecorderThread,
-    **options: Any,
-) -> LoopEnd:
-    """`runtime.loop.run_loop`'s schedule, stamps, timing and hand-over, with `LeanSide`'s tick; called as it
-    is (its keyword `options`: spin_s, watchdog, link_delay_s, clock_ns; progress lines are not printed)."""
+def run_loop(side: tick.Side, *args: Any, **options: Any) -> LoopEnd:
+    """`runtime.loop.run_loop`'s schedule, stamps, timing and hand-over, with `LeanSide`'s tick; called as it is
+    (its other arguments in its order, its keyword options; progress lines are not printed)."""
+    duration_s, start_ns, stop, inbox, sender, control, recorder = args
     spin_s: float = options["spin_s"]
     watchdog: SafetyParams = options["watchdog"]
     link_delay_s: float = options.get("link_delay_s", 0.0)
