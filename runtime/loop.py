@@ -230,6 +230,15 @@ def say_progress(line: str) -> bool:
     return True
 
 
+def next_tick(timer: LoopTimer, idle: threading.Event, control: Control, n: int, master: bool) -> tuple[int, int]:
+    """Sleep to the next tick, `idle` set meanwhile (the recorder writes then); the tick and the tick the run
+    stops at (`n`, or for the slave the master's stop tick once heard)."""
+    idle.set()
+    k = timer.wait_next()
+    idle.clear()
+    return k, n if master or control.stop_tick is None else min(n, control.stop_tick)
+
+
 def run_loop(
     side: tick.Side,
     duration_s: float,
@@ -273,10 +282,7 @@ def run_loop(
     stop_tick = n
     idle = recorder.idle
     while not stop.is_set():
-        idle.set()
-        k = timer.wait_next()
-        idle.clear()
-        stop_tick = n if master or control.stop_tick is None else min(n, control.stop_tick)
+        k, stop_tick = next_tick(timer, idle, control, n, master)
         if k >= stop_tick:
             break
         if applied is not None:  # ticks the timer skipped: the plant moves on under the held actuation

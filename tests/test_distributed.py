@@ -93,11 +93,11 @@ LiveRunDir = tuple[Path, float]  # the judged run's directory and the wall time 
 Judged = tuple[str, Path, float, Excuse]  # controller, the judged run, its wall time, why timing is not judged
 CONTROLLERS = ["aflc1", "aflcp", "tdpa"]  # aflcp, tdpa: the power messages and the passivity layer
 TRACK_OPEN = {  # controller -> why its tracking check is a known miss (non-strict)
-    "tdpa": "open in issue 11: tdpa's live run tracks the simulator's in rms (position 0.3725, 0.3695, 0.3632 "
-    "against 0.3720 rad in three runs of 2026-12-22), but its 5 s bounded-run flag sits at the envelope rule's "
-    "edge (1.2): the simulator's run gives 0.86, one tick more delay 1.16, and the third live run 1.73, so "
-    "`stable` differs between live and simulated runs that track alike (it passed, XPASS, in both suites of "
-    "2026-12-24, alone and beside two CPU-bound programs)"
+    "tdpa": "left open when issue 11 was resolved: tdpa's live run tracks the simulator's in rms (position "
+    "0.3725, 0.3695, 0.3632 against 0.3720 rad in three runs of 2026-12-22), but its 5 s bounded-run flag "
+    "sits at the envelope rule's edge (1.2): the simulator's run gives 0.86, one tick more delay 1.16, and the "
+    "third live run 1.73, so `stable` differs between live and simulated runs that track alike (it passed, "
+    "XPASS, in both suites of 2026-12-24, alone and beside two CPU-bound programs)"
 }
 MEDIAN_TOL_MS = 1.0  # delay median bound, either side of the delay
 ONE_TICK_SHARE = 0.1  # of the position tolerance: what one more tick of delay may change in the simulator

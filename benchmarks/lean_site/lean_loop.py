@@ -29,7 +29,7 @@ from common.controllers.base import Actuation, Measurement
 from common.messages import MasterState, Message, SlaveState
 from common.params import AFLCParams
 from common.safety import SafetyParams
-from runtime.loop import PART_EVERY, SLAVE_PHASE, WORK_HISTORY, LoopEnd, PartTimes, SafetyWatch
+from runtime.loop import PART_EVERY, SLAVE_PHASE, WORK_HISTORY, LoopEnd, PartTimes, SafetyWatch, next_tick
 
 LEVEL = int(os.environ.get("TELEOP_BENCH_LEAN", "1"))
 
@@ -153,10 +153,7 @@ def run_loop(side: tick.Side, *args: Any, **options: Any) -> LoopEnd:
     first_due_ns, timeout_ns, bound = guard.first_due_ns, watchdog.timeout_s * 1e9, watchdog.torque_max_nm
     sent, k, first, previous, stop_tick, applied, damping = 0, -1, -1, -1, n, 0.0, 0.0
     while not stop.is_set():
-        idle.set()
-        k = timer.wait_next()
-        idle.clear()
-        stop_tick = n if master or control.stop_tick is None else min(n, control.stop_tick)
+        k, stop_tick = next_tick(timer, idle, control, n, master)
         if k >= stop_tick:
             break
         for j in range(previous + 1 if first >= 0 else k, k):
