@@ -147,13 +147,11 @@ def assert_no_loss(out: Path) -> None:
 @pytest.mark.xfail(
     strict=False,
     reason="left open when issue 10 was resolved: the containers' delay tail. It passed (XPASS) in the last CI run "
-    "on record and in two "
-    "suites of 2026-12-23 (one alone, one beside two CPU-bound programs) with the nodes spinning 0.2 ms, and in "
-    "one later suite sleep-only (and not in the one after it); on a noisy host, run alone, it failed its five "
-    "attempts with the spin (judged p99 +40.5 ms over the delay) and once of two sleep-only (+6.0 ms; the other "
-    "passed at its second attempt, +1.1 ms); the sleep-only attempts' summaries show loop stalls of 51-59 ms in "
-    "both nodes, the load "
-    "stalls of issue 10",
+    "on record and in two suites of 2026-12-23 (one alone, one beside two CPU-bound programs) with the nodes "
+    "spinning 0.2 ms, and in one later suite sleep-only (and not in the one after it); on a noisy host, run "
+    "alone, it failed its five attempts with the spin (judged p99 +40.5 ms over the delay) and once of two "
+    "sleep-only (+6.0 ms; the other passed at its second attempt, +1.1 ms); the sleep-only attempts' "
+    "summaries show loop stalls of 51-59 ms in both nodes, the load stalls of issue 10",
 )
 def test_three_containers_deliver_everything_at_the_delay(image: str, tmp_path: Path) -> None:
     # Containers on this 2-core machine have a heavier delay tail than host processes: a run whose

@@ -198,11 +198,11 @@ def run_through_proxies(out: Path, session: str) -> dict[str, Any]:
 
 @pytest.mark.xfail(
     strict=False,
-    reason="left open when issue 10 was resolved (load): it passes alone and in the suite alone (XPASS, 2026-12-23), "
-    "not beside two "
-    "CPU-bound programs: there (two runs of 2026-12-23) 3.8-11.5 % of the ticks missed, the proxies' hold error "
-    "(SCHED_FIFO 10, as the nodes) reached 51-59 ms, the stalls of issue 10's load, and the position rms was 0.067 "
-    "against the simulator's 0.031 rad; the delay's median stayed within 2.5 ms of 0.25 s",
+    reason="left open when issue 10 was resolved (load): it passes alone and in the suite alone (XPASS, 2026-12-23),"
+    " not beside two CPU-bound programs: there (two runs of 2026-12-23) 3.8-11.5 % of the ticks missed, the "
+    "proxies' hold error (SCHED_FIFO 10, as the nodes) reached 51-59 ms, the stalls of issue 10's load, and "
+    "the position rms was 0.067 against the simulator's 0.031 rad; the delay's median stayed within 2.5 ms of"
+    " 0.25 s",
 )
 def test_a_tcp_delay_below_zenoh_gives_the_delay_without_loss_and_tracks_like_the_simulator(tmp_path: Path) -> None:
     # missed deadlines measure the machine as much as the code: a disturbed run is repeated (tests/retries.py)

@@ -106,11 +106,11 @@ class LeanSide:
         return plant.PlantState(self.q, self.dq, self.ddq, self.tau_act, (k + 1) * self.dt_s)
 
     def dataclasses(
-        self, k: int, torque: float, damping: float, tx: Message, signals: dict[str, Any]
+        self, k: int, torque: float, damping: float, tx: Message, signals: dict[str, Any], arm: plant.PlantState
     ) -> tick.TickOutput:
         """The nodes' per-tick dataclasses of `control`, of floats: measurement, the half's state, actuation,
-        the side's state and the tick's output (`common.tick.control`)."""
-        t_s, arm = k * self.dt_s, self.plant_state(k - 1)
+        the side's state and the tick's output (`common.tick.control`), on the plant's state `advance` built."""
+        t_s = k * self.dt_s
         contact = bool(signals.get("contact", False))
         Measurement(k, t_s, self.q, self.dq, self.ddq, self.felt, contact, self.tau_act)
         half = aflc.AFLCState(self.theta, signals["s"], signals["fuzzy_nm"], None, signals["theta_norm"])
@@ -152,19 +152,21 @@ def run_loop(side: tick.Side, *args: Any, **options: Any) -> LoopEnd:
     thread_ns, now_ns, send, idle = time.thread_time_ns, time.perf_counter_ns, sender.send, recorder.idle
     first_due_ns, timeout_ns, bound = guard.first_due_ns, watchdog.timeout_s * 1e9, watchdog.torque_max_nm
     sent, k, first, previous, stop_tick, applied, damping = 0, -1, -1, -1, n, 0.0, 0.0
+    arm = lean.plant_state(-1)  # the plant at rest, for the dataclasses of the first tick
     while not stop.is_set():
         k, stop_tick = next_tick(timer, idle, control, n, master)
         if k >= stop_tick:
             break
         for j in range(previous + 1 if first >= 0 else k, k):
             lean.hold(j, applied, damping)
+            arm = lean.plant_state(j)
         missed = timer.late + timer.skipped
         first, previous = k if first < 0 else first, k
         rx = inbox.newest()
         c0 = now_ns()
         u0 = thread_ns()
         torque, damping, tx, signals = lean.control(k, rx)
-        out = lean.dataclasses(k, torque, damping, tx, signals) if LEVEL >= 2 else None
+        out = lean.dataclasses(k, torque, damping, tx, signals, arm) if LEVEL >= 2 else None
         c1 = now_ns()
         stamp = clock_ns()
         if out is not None and LEVEL >= 3:
@@ -180,8 +182,9 @@ def run_loop(side: tick.Side, *args: Any, **options: Any) -> LoopEnd:
                   "rx_seq": rx.seq, "missed": missed}  # fmt: skip
         c3 = now_ns()
         lean.advance(k, applied, damping)
-        if out is not None:
-            tick.SideState(out.state.controller, lean.plant_state(k), out.state.external_nm, None, out.state.tables)
+        if out is not None:  # the plant's state, one per tick as the nodes build it, and the side's around it
+            arm = lean.plant_state(k)
+            tick.SideState(out.state.controller, arm, out.state.external_nm, None, out.state.tables)
         c4 = now_ns()
         send(tx, stamp, record)
         cpu_ns.append(thread_ns() - u0)
